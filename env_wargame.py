@@ -1,0 +1,560 @@
+"""A small 2.5D UAV-versus-radar world, simulated in pymunk 7.
+
+The "3D wargame" of Wei et al. (2023), rebuilt small: N UAVs (attackers) must
+spread out over N ground targets while M static radar stations (defenders)
+watch the sky. Both sides detect each other: a radar sees a UAV inside a range
+that grows with the UAV's altitude (a radar horizon: low flight hides), and a
+UAV sees the radars inside its own sensor range.
+
+pymunk simulates the horizontal plane: bodies, walls and contacts. The altitude
+z of each UAV is integrated here in numpy: that is the ".5". Two UAVs only
+collide when their altitudes are close (a `pre_solve` callback rejects the
+contact otherwise), so a UAV can avoid a teammate by climbing over it.
+
+Task (default): cooperative coverage, the cooperative navigation of MADDPG's
+particle world. Any UAV may take any target. Reward, Eq. (10) of the paper,
+shared by all UAVs and read per target:
+
+    r = -beta                                  if any two UAVs collide this step
+    r = -sum_targets min_i |p_i - g_target|    otherwise (horizontal distance)
+    r -= detect_penalty * (number of UAVs a radar sees this step)
+
+beta defaults to the largest distance sum the arena allows (N times its
+diagonal), the smallest value for which colliding is never better than not
+colliding. A UAV touching no target adds nothing else; the scale is one world
+unit of distance per target per step. `assigned_goals=True` gives UAV i the
+target i instead (then E_c is the distance to the UAV's own target).
+
+The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
+radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
+k nearest targets, teammates and radars, zero-padded with a mask), so obs_dim
+does not depend on N and one network can act for any number of UAVs.
+
+    env = WargameEnv(num_agents=3, num_envs=16, seed=0)
+    obs, info = env.reset()                      # obs [E, N, obs_dim] float32
+    obs, rewards, terminated, truncated, info = env.step(actions)  # actions [E, N, 3]
+
+Run `python env_wargame.py` for a demo (baselines, a picture, env speed) and
+`python env_wargame.py --benchmark` for the speed table.
+"""
+
+import argparse
+import functools
+import itertools
+import math
+import os
+import time
+
+import numpy as np
+import pymunk
+import pymunk.batch
+
+PIXELS_PER_UNIT = 100.0
+"""pymunk's default tolerances (collision slop 0.1) assume pixel units: one world unit is 100 of them"""
+UAV_COLLISION_TYPE = 1
+EVAL_SEED = 1_000_003
+"""seed of the fixed evaluation episodes; training runs seed their envs from small integers, never this"""
+EXACT_ASSIGNMENT_MAX_AGENTS = 6
+"""the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
+
+
+class WargameEnv:
+    """`num_envs` copies of the world, stepped together in one pymunk Space.
+
+    The copies lie side by side, far apart, so that one `space.step` advances
+    all of them and `pymunk.batch` reads every body in one call. All copies
+    reset together: episodes have a fixed horizon.
+    """
+
+    act_dim = 3
+    """per UAV: thrust x, thrust y, climb rate, each in [-1, 1]"""
+
+    def __init__(
+        self,
+        num_agents=3,
+        num_radars=None,
+        num_envs=1,
+        max_steps=25,
+        seed=None,
+        *,
+        assigned_goals=False,
+        arena_size=1.0,
+        comm_range=1.0,
+        sensor_range=1.0,
+        k_nearest=3,
+        uav_radius=0.05,
+        goal_radius=0.1,
+        max_speed=1.0,
+        max_accel=4.0,
+        damping=0.25,
+        climb_rate=0.5,
+        z_min=0.1,
+        z_max=1.0,
+        z_separation=0.1,
+        radar_range_low=0.2,
+        radar_range_high=0.7,
+        detect_penalty=0.1,
+        beta=None,
+        dt=0.1,
+        substeps=2,
+    ):
+        for name, value in [("num_agents", num_agents), ("num_envs", num_envs), ("max_steps", max_steps),
+                            ("k_nearest", k_nearest), ("substeps", substeps)]:
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if num_radars is None:
+            num_radars = max(1, round(2 * num_agents / 3))  # 2 radars per 3 UAVs: the same density at every N
+        if not isinstance(num_radars, (int, np.integer)) or num_radars < 0:
+            raise ValueError(f"num_radars must be a non-negative integer, got {num_radars!r}")
+        if not z_min < z_max:
+            raise ValueError(f"z_min must be below z_max, got {z_min} and {z_max}")
+        self.num_agents, self.num_radars, self.num_envs, self.max_steps = num_agents, num_radars, num_envs, max_steps
+        self.assigned_goals, self.k_nearest = assigned_goals, k_nearest
+        self.arena_half = arena_size * math.sqrt(num_agents / 3)  # half the side; area grows with N
+        self.comm_range, self.sensor_range = comm_range, sensor_range
+        self.uav_radius, self.goal_radius = uav_radius, goal_radius
+        self.max_speed, self.max_accel, self.damping, self.climb_rate = max_speed, max_accel, damping, climb_rate
+        self.z_min, self.z_max, self.z_separation = z_min, z_max, z_separation
+        self.radar_range_low, self.radar_range_high = radar_range_low, radar_range_high
+        self.detect_penalty, self.dt, self.substeps = detect_penalty, dt, substeps
+        # Colliding must never pay better than any outcome without a collision: beta >= the largest distance sum.
+        self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
+        # self (x, y, z, vx, vy) + k targets (dx, dy, present) + k teammates (dx, dy, dz, present)
+        # + k radars (dx, dy, sees_me, present)
+        self.obs_dim = 5 + 3 * k_nearest + 4 * k_nearest + 4 * k_nearest
+        self._agent_index = np.arange(num_agents)
+        self._env_grid, self._agent_grid = np.arange(num_envs)[:, None, None], np.arange(num_agents)[None, :, None]
+        self._not_self = np.broadcast_to(~np.eye(num_agents, dtype=bool), (num_envs, num_agents, num_agents))
+        self._rng = np.random.default_rng(seed)
+        self._t = None  # no episode yet: step() needs a reset() first
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed=None):
+        """Start a new episode in every copy. Returns obs [E, N, obs_dim] and info."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        E, N, M, rng = self.num_envs, self.num_agents, self.num_radars, self._rng
+        margin = self.arena_half - 2 * self.uav_radius
+        self.targets = rng.uniform(-margin, margin, (E, N, 2))
+        self.radars = rng.uniform(-margin, margin, (E, M, 2))
+        self.xy = self._spawn_apart(rng, margin)
+        self.vel = np.zeros((E, N, 2))
+        self.z = rng.uniform(self.z_min, self.z_max, (E, N))
+        self._t = 0
+        return self.place()
+
+    def place(self, xy=None, z=None, vel=None, targets=None, radars=None):
+        """Put the world into a chosen state (for lessons and tests); returns obs and info like reset().
+
+        Each argument, when given, replaces that part of the state: xy and vel [E, N, 2],
+        z [E, N], targets [E, N, 2], radars [E, M, 2], in world units.
+        """
+        if self._t is None:
+            raise RuntimeError("call reset() first: place() edits a running episode")
+        for name, value in [("xy", xy), ("z", z), ("vel", vel), ("targets", targets), ("radars", radars)]:
+            if value is not None:
+                value = np.array(value, dtype=np.float64)
+                if value.shape != getattr(self, name).shape:
+                    raise ValueError(f"{name} must have shape {list(getattr(self, name).shape)}, got {list(value.shape)}")
+                setattr(self, name, value)
+        self.z = np.clip(self.z, self.z_min, self.z_max)
+        self._build_space()
+        self._collisions = np.zeros(self.num_envs, dtype=np.int64)
+        m = self._measure()
+        return self._observe(m), self._info(m)
+
+    def step(self, actions):
+        """Advance every copy by dt. actions: [num_envs, num_agents, 3] in [-1, 1] (clipped)."""
+        if self._t is None or self._t >= self.max_steps:
+            raise RuntimeError("call reset() first: no episode is running (the horizon ends every episode)")
+        actions = self._check_actions(actions)
+        E, N = self.num_envs, self.num_agents
+        # Thrust with velocity damping and a speed cap, in numpy; pymunk then moves bodies and resolves contacts.
+        vel = self.vel * (1.0 - self.damping) + actions[..., :2] * (self.max_accel * self.dt)
+        speed = np.linalg.norm(vel, axis=-1, keepdims=True)
+        vel *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-12))
+        self._velocity_records[:E * N] = vel.reshape(E * N, 2) * PIXELS_PER_UNIT
+        self._write_buffer.set_float_buf(self._velocity_records)
+        pymunk.batch.set_space_bodies(self.space, pymunk.batch.BodyFields.VELOCITY, self._write_buffer)
+        self.z = np.clip(self.z + actions[..., 2] * (self.climb_rate * self.dt), self.z_min, self.z_max)
+        self._colliding_pairs.clear()
+        for _ in range(self.substeps):
+            self.space.step(self.dt / self.substeps)
+        self._read_bodies()
+        self._collisions = np.zeros(E, dtype=np.int64)
+        if self._colliding_pairs:  # pairs are flat UAV indices e * N + i; count them per env copy
+            np.add.at(self._collisions, np.array([a for a, _ in self._colliding_pairs]) // N, 1)
+        self._t += 1
+
+        m = self._measure()
+        info = self._info(m)
+        if self.assigned_goals:
+            coverage_cost = m["own_target_dist"].sum(axis=-1)
+        else:  # E_c read per target: the distance from each target to its nearest UAV
+            coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
+        team_reward = np.where(self._collisions > 0, -self.beta, -coverage_cost)  # Eq. (10)
+        team_reward = team_reward - self.detect_penalty * info["detected"].sum(axis=-1)
+        rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)  # shared by all UAVs
+        terminated = np.zeros(E, dtype=bool)  # a time limit is not a terminal state
+        truncated = np.full(E, self._t >= self.max_steps)
+        return self._observe(m), rewards, terminated, truncated, info
+
+    # ------------------------------------------------------------------ physics
+    def _spawn_apart(self, rng, margin):
+        """UAV positions [E, N, 2], at least 4 radii apart so no episode starts in contact."""
+        E, N = self.num_envs, self.num_agents
+        xy = rng.uniform(-margin, margin, (E, N, 2))
+        for _ in range(1000):
+            dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+            too_close = np.triu(dist < 4 * self.uav_radius, k=1).any(axis=1)  # the later UAV of each close pair
+            if not too_close.any():
+                return xy
+            xy[too_close] = rng.uniform(-margin, margin, (int(too_close.sum()), 2))
+        raise ValueError(f"cannot place {N} UAVs apart in an arena of half-side {self.arena_half:.2f}: too crowded")
+
+    def _build_space(self):
+        """A fresh Space each episode: no contact cache carries over, so a seed fixes the trajectory bit for bit."""
+        E, N, half = self.num_envs, self.num_agents, self.arena_half * PIXELS_PER_UNIT
+        self.space = space = pymunk.Space()
+        self._offsets = np.zeros((E, 1, 2))
+        self._offsets[:, 0, 0] = np.arange(E) * 3 * half  # copies side by side, a full arena apart
+        radius = self.uav_radius * PIXELS_PER_UNIT
+        flat_xy = ((self.xy + self._offsets) * PIXELS_PER_UNIT).reshape(E * N, 2)
+        for index, (x, y) in enumerate(flat_xy):
+            body = pymunk.Body(1.0, float("inf"))  # no rotation: a UAV's heading does not matter here
+            body.position = (float(x), float(y))
+            shape = pymunk.Circle(body, radius)
+            shape.collision_type, shape.elasticity, shape.friction = UAV_COLLISION_TYPE, 0.0, 0.0
+            shape.uav_index = index  # flat index e * N + i, read by the collision callback
+            space.add(body, shape)
+        corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+        for e in range(E):
+            ox = float(self._offsets[e, 0, 0] * PIXELS_PER_UNIT)
+            for (ax, ay), (bx, by) in zip(corners, corners[1:] + corners[:1]):
+                space.add(pymunk.Segment(space.static_body, (ax + ox, ay), (bx + ox, by), 1.0))
+        space.on_collision(UAV_COLLISION_TYPE, UAV_COLLISION_TYPE, pre_solve=self._on_uav_contact)
+        self._colliding_pairs = set()
+        # pymunk.batch lists the dynamic bodies in insertion order, then the static body once it has shapes.
+        self._read_buffer, self._write_buffer = pymunk.batch.Buffer(), pymunk.batch.Buffer()
+        self._velocity_records = np.zeros((E * N + 1, 2))
+
+    def _on_uav_contact(self, arbiter, space, data):
+        """Two UAVs touch in the plane: a collision only if their altitudes are close, else they pass over."""
+        a, b = (shape.uav_index for shape in arbiter.shapes)
+        z = self.z.reshape(-1)
+        if abs(z[a] - z[b]) >= self.z_separation:
+            arbiter.process_collision = False
+        else:
+            self._colliding_pairs.add((min(a, b), max(a, b)))
+
+    def _read_bodies(self):
+        E, N = self.num_envs, self.num_agents
+        self._read_buffer.clear()
+        fields = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
+        pymunk.batch.get_space_bodies(self.space, fields, self._read_buffer)
+        records = np.frombuffer(self._read_buffer.float_buf(), dtype=np.float64).reshape(-1, 4)[:E * N]
+        records = records.reshape(E, N, 4) / PIXELS_PER_UNIT
+        self.xy = records[..., :2] - self._offsets
+        self.vel = records[..., 2:].copy()
+
+    # ------------------------------------------------------------------ views
+    def _measure(self):
+        """Offsets and distances from every UAV to everything it may see, computed once per step."""
+        m = {"to_target": self.targets[:, None] - self.xy[:, :, None],  # [E, N, N targets, 2]
+             "to_mate": np.concatenate([self.xy[:, None] - self.xy[:, :, None],  # [E, N, N, 3]: dx, dy, dz
+                                        (self.z[:, None] - self.z[:, :, None])[..., None]], axis=-1),
+             "to_radar": self.radars[:, None] - self.xy[:, :, None]}  # [E, N, M, 2]
+        for name in ("target", "mate", "radar"):
+            offset = m[f"to_{name}"]
+            m[f"{name}_dist"] = np.sqrt(offset[..., 0] ** 2 + offset[..., 1] ** 2)  # horizontal
+        height = (self.z - self.z_min) / (self.z_max - self.z_min)
+        # How far a radar sees each UAV: grows linearly with altitude (the radar horizon).
+        radar_range = self.radar_range_low + (self.radar_range_high - self.radar_range_low) * height
+        m["height"], m["seen_by_radar"] = height, m["radar_dist"] < radar_range[..., None]  # [E, N], [E, N, M]
+        idx = np.arange(self.num_agents)
+        m["own_target_dist"] = m["target_dist"][:, idx, idx]  # [E, N]: UAV i to target i (assigned mode)
+        return m
+
+    def _info(self, m):
+        adj = m["mate_dist"] < self.comm_range
+        adj[:, self._agent_index, self._agent_index] = False  # no self-loops
+        if self.assigned_goals:
+            at_goal = m["own_target_dist"] < self.goal_radius
+            success = at_goal.all(axis=-1)
+        else:
+            covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
+            at_goal, success = covering.any(axis=2), covering.any(axis=1).all(axis=-1)
+        return {
+            "adj": adj,
+            "pos": np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32),
+            "collisions": self._collisions.copy(),
+            "detected": m["seen_by_radar"].any(axis=-1),
+            "at_goal": at_goal,
+            "success": success,
+        }
+
+    def _observe(self, m):
+        E, N, k = self.num_envs, self.num_agents, self.k_nearest
+        own = np.concatenate([self.xy / self.arena_half, m["height"][..., None], self.vel / self.max_speed], axis=-1)
+        if self.assigned_goals:  # only the UAV's own target, in the first slot
+            targets = self._nearest(self.targets[:, :, None] - self.xy[:, :, None], m["own_target_dist"][..., None],
+                                    np.ones((E, N, 1), dtype=bool))
+        else:
+            targets = self._nearest(m["to_target"], m["target_dist"], np.ones((E, N, N), dtype=bool))
+        mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self)
+        to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
+        radars = self._nearest(to_radar, m["radar_dist"], m["radar_dist"] < self.sensor_range)
+        parts = [own, targets.reshape(E, N, -1), mates.reshape(E, N, -1), radars.reshape(E, N, -1)]
+        return np.concatenate(parts, axis=-1).astype(np.float32)
+
+    def _nearest(self, offsets, dist, valid):
+        """The k nearest valid entries, padded: offsets [E, N, C, D] -> [E, N, k, D + 1], last column 1 if present."""
+        E, N, C, D = offsets.shape
+        k = self.k_nearest
+        if C < k:
+            offsets = np.concatenate([offsets, np.zeros((E, N, k - C, D))], axis=2)
+            dist = np.concatenate([dist, np.zeros((E, N, k - C))], axis=2)
+            valid = np.concatenate([valid, np.zeros((E, N, k - C), dtype=bool)], axis=2)
+        order = np.argsort(np.where(valid, dist, np.inf), axis=-1, kind="stable")[..., :k]  # [E, N, k]
+        present = valid[self._env_grid, self._agent_grid, order][..., None]
+        return np.concatenate([offsets[self._env_grid, self._agent_grid, order] * present, present], axis=-1)
+
+    def _check_actions(self, actions):
+        expected = (self.num_envs, self.num_agents, self.act_dim)
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != expected:
+            raise ValueError(f"actions must have shape [num_envs, num_agents, 3] = {list(expected)}, "
+                             f"got {list(actions.shape)}")
+        if not np.isfinite(actions).all():
+            raise ValueError(f"actions of shape {list(expected)} must be finite, got NaN or inf")
+        return np.clip(actions, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ helpers for baselines and pictures
+    def oracle_actions(self):
+        """A scripted controller with full knowledge: [E, N, 3] float32.
+
+        Each step it matches UAVs to targets (minimum total distance: exact up to
+        EXACT_ASSIGNMENT_MAX_AGENTS UAVs, greedy with pairwise swaps beyond),
+        flies to the matched target with a velocity-tracking controller, keeps
+        low to stay under the radar horizon, and stacks UAVs that close in on
+        each other at separate altitudes.
+        """
+        E, N = self.num_envs, self.num_agents
+        if self.assigned_goals:
+            goal = self.targets
+        else:
+            match = _min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
+            goal = np.take_along_axis(self.targets, match[..., None], axis=1)
+        offset = goal - self.xy
+        dist = np.linalg.norm(offset, axis=-1, keepdims=True)
+        desired_speed = np.minimum(self.max_speed, 2.5 * dist)  # slow down within 0.4 units of the goal
+        desired_vel = offset / np.maximum(dist, 1e-9) * desired_speed
+        # Thrust that reaches desired_vel in one step, damping included.
+        thrust = (desired_vel - self.vel * (1.0 - self.damping)) / (self.max_accel * self.dt)
+        # Altitude: the lowest free layer. A UAV counts the teammates of lower index that are near it.
+        near = np.linalg.norm(self.xy[:, :, None] - self.xy[:, None], axis=-1) < 0.5
+        layer = np.tril(near, k=-1).sum(axis=-1)
+        desired_z = np.minimum(self.z_min + 1.5 * self.z_separation * layer, self.z_max)
+        climb = (desired_z - self.z) / (self.climb_rate * self.dt)
+        return np.clip(np.concatenate([thrust, climb[..., None]], axis=-1), -1.0, 1.0).astype(np.float32)
+
+    def frame(self, env_index=0):
+        """A snapshot of one copy for `render_episode`."""
+        e = env_index
+        return {"pos": np.concatenate([self.xy[e], self.z[e, :, None]], axis=-1), "targets": self.targets[e].copy(),
+                "radars": self.radars[e].copy(), "arena_half": self.arena_half, "z_range": (self.z_min, self.z_max),
+                "radar_ranges": (self.radar_range_low, self.radar_range_high), "goal_radius": self.goal_radius}
+
+
+@functools.lru_cache(maxsize=None)
+def _permutations(n):
+    return np.array(list(itertools.permutations(range(n))))
+
+
+def _min_cost_matching(cost):
+    """cost [E, N, T] (T == N) -> [E, N] column for each row, minimising the total cost."""
+    E, N, _ = cost.shape
+    rows = np.arange(N)
+    if N <= EXACT_ASSIGNMENT_MAX_AGENTS:
+        perms = _permutations(N)  # [P, N]
+        totals = cost[:, rows, perms].sum(axis=-1)  # [E, P]
+        return perms[totals.argmin(axis=1)]
+    match = np.zeros((E, N), dtype=np.int64)
+    remaining = cost.copy()
+    envs = np.arange(E)
+    for _ in range(N):  # greedy: take the cheapest pair left
+        row, col = np.divmod(remaining.reshape(E, -1).argmin(axis=1), N)
+        match[envs, row] = col
+        remaining[envs, row, :] = np.inf
+        remaining[envs, :, col] = np.inf
+    for _ in range(2):  # then swap the targets of any two UAVs where that lowers the total
+        for i, j in itertools.combinations(range(N), 2):
+            mi, mj = match[:, i], match[:, j]
+            gain = cost[envs, i, mi] + cost[envs, j, mj] - cost[envs, i, mj] - cost[envs, j, mi]
+            swap = gain > 1e-12
+            match[swap, i], match[swap, j] = mj[swap], mi[swap]
+    return match
+
+
+# ---------------------------------------------------------------------- evaluation shared by the scripts
+def rollout(env, act_fn, seed, record_frames=False):
+    """Run one episode in every copy of `env`, seeded, with act_fn(obs, info) -> actions [E, N, 3].
+
+    Returns per-episode arrays: team_return [E] (the sum over steps of the shared
+    reward), return_per_agent [E, N], success [E] (every target covered at some
+    step), steps_to_goal [E] (first such step, NaN if never), collisions [E] and
+    detections [E] (summed over steps); with record_frames, the frames of copy 0.
+    """
+    obs, info = env.reset(seed=seed)
+    E, N = env.num_envs, env.num_agents
+    returns = np.zeros((E, N))
+    steps_to_goal = np.full(E, np.nan)
+    collisions, detections = np.zeros(E), np.zeros(E)
+    frames = [env.frame()] if record_frames else []
+    for t in range(1, env.max_steps + 1):
+        obs, rewards, terminated, truncated, info = env.step(act_fn(obs, info))
+        returns += rewards
+        steps_to_goal[np.isnan(steps_to_goal) & info["success"]] = t
+        collisions += info["collisions"]
+        detections += info["detected"].sum(axis=-1)
+        if record_frames:
+            frames.append(env.frame())
+    return {"team_return": returns[:, 0], "return_per_agent": returns, "success": ~np.isnan(steps_to_goal),
+            "steps_to_goal": steps_to_goal, "collisions": collisions, "detections": detections, "frames": frames}
+
+
+def summarize(result):
+    """Means over episodes of a rollout, in the keys that eval.json uses."""
+    reached = result["steps_to_goal"][result["success"]]
+    return {
+        "episodes": int(result["team_return"].shape[0]),
+        "return_per_agent": [float(r) for r in result["return_per_agent"].mean(axis=0)],
+        "team_return": float(result["team_return"].mean()),
+        "success_rate": float(result["success"].mean()),
+        "steps_to_goal_mean": float(reached.mean()) if reached.size else None,
+        "steps_to_goal_std": float(reached.std()) if reached.size else None,
+        "collisions": float(result["collisions"].mean()),
+        "detections": float(result["detections"].mean()),
+    }
+
+
+@functools.lru_cache(maxsize=None)
+def baselines(num_agents, episodes=100, max_steps=100, seed=EVAL_SEED, **env_kwargs):
+    """Summaries of the uniform random policy and the oracle on the fixed evaluation episodes."""
+    env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps, **env_kwargs)
+    rng = np.random.default_rng(seed)
+    random_result = rollout(env, lambda obs, info: rng.uniform(-1, 1, (episodes, num_agents, 3)), seed)
+    oracle_result = rollout(env, lambda obs, info: env.oracle_actions(), seed)
+    return {"random": summarize(random_result), "oracle": summarize(oracle_result)}
+
+
+def normalized_score(team_return, base):
+    """(R - R_random) / (R_oracle - R_random): 0 is the random policy, 1 the oracle."""
+    random_return, oracle_return = base["random"]["team_return"], base["oracle"]["team_return"]
+    return (team_return - random_return) / (oracle_return - random_return)
+
+
+# ---------------------------------------------------------------------- pictures
+def render_episode(frames, path, title=None):
+    """A top-down picture of one episode (PNG), or an animation when `path` ends in .gif.
+
+    Paths are coloured by altitude; radars show the ranges at which they see a
+    UAV flying lowest (solid) and highest (dashed); targets carry their goal radius.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    first = frames[0]
+    half, (z_lo, z_hi), (r_lo, r_hi) = first["arena_half"], first["z_range"], first["radar_ranges"]
+    pos = np.stack([f["pos"] for f in frames])  # [T, N, 3]
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_aspect("equal")
+    ax.set_title(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")
+    for x, y in first["radars"]:
+        ax.add_patch(plt.Circle((x, y), r_lo, color="tab:red", alpha=0.15))
+        ax.add_patch(plt.Circle((x, y), r_hi, color="tab:red", fill=False, linestyle="--", alpha=0.5))
+        ax.plot(x, y, "^", color="tab:red", markersize=9)
+    for x, y in first["targets"]:
+        ax.add_patch(plt.Circle((x, y), first["goal_radius"], color="tab:green", alpha=0.3))
+        ax.plot(x, y, "x", color="tab:green")
+    norm = plt.Normalize(z_lo, z_hi)
+    segments = np.stack([pos[:-1, :, :2], pos[1:, :, :2]], axis=2).transpose(1, 0, 2, 3).reshape(-1, 2, 2)
+    heights = 0.5 * (pos[:-1, :, 2] + pos[1:, :, 2]).T.reshape(-1)
+    lines = ax.add_collection(LineCollection(segments, cmap="viridis", norm=norm, linewidths=2))
+    lines.set_array(heights)
+    fig.colorbar(lines, ax=ax, label="altitude z")
+    dots = ax.scatter(pos[-1, :, 0], pos[-1, :, 1], c=pos[-1, :, 2], cmap="viridis", norm=norm,
+                      edgecolors="black", zorder=3)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if path.endswith(".gif"):
+        from matplotlib.animation import FuncAnimation, PillowWriter
+
+        def draw(t):
+            lines.set_segments(segments.reshape(pos.shape[1], -1, 2, 2)[:, :t].reshape(-1, 2, 2))
+            lines.set_array(heights.reshape(pos.shape[1], -1)[:, :t].reshape(-1))
+            dots.set_offsets(pos[t, :, :2])
+            dots.set_array(pos[t, :, 2])
+            return lines, dots
+
+        FuncAnimation(fig, draw, frames=len(frames), blit=False).save(path, writer=PillowWriter(fps=10))
+    else:
+        fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------- demo and benchmark
+def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
+    """Env steps per second (one copy stepping once is one env step), random actions, resets included."""
+    env = WargameEnv(num_agents=num_agents, num_envs=num_envs, seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (64, num_envs, num_agents, 3))
+    env.reset()
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        _, _, _, truncated, _ = env.step(actions[steps % 64])
+        steps += 1
+        if truncated.all():
+            env.reset()
+    return steps * num_envs / (time.perf_counter() - start)
+
+
+def _print_baselines(agent_counts, episodes):
+    print(f"baselines on {episodes} fixed evaluation episodes of 100 steps (team return = sum over steps)")
+    print(f"{'N':>3} {'policy':>7} {'team return':>12} {'per agent':>10} {'success':>8} {'steps to goal':>14} "
+          f"{'collisions':>10}")
+    for n in agent_counts:
+        for name, s in baselines(n, episodes=episodes).items():
+            steps = "-" if s["steps_to_goal_mean"] is None else f"{s['steps_to_goal_mean']:.1f}"
+            print(f"{n:>3} {name:>7} {s['team_return']:>12.2f} {s['team_return'] / n:>10.2f} "
+                  f"{s['success_rate']:>8.2f} {steps:>14} {s['collisions']:>10.2f}")
+
+
+def _main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--benchmark", action="store_true", help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per baseline")
+    parser.add_argument("--picture", default="runs/env_demo.png", help="where to write the oracle's episode")
+    args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes must be positive, got {args.episodes}")
+    if args.benchmark:
+        print("env steps/s (random actions, observations, rewards and info built, no rendering)")
+        print(f"{'N':>3} {'num_envs':>9} {'steps/s':>10}")
+        for n in (3, 6, 9):
+            for e in (1, 16, 64):
+                print(f"{n:>3} {e:>9} {measure_speed(n, e, seconds=2.0):>10.0f}")
+        return
+    _print_baselines((3, 6, 9), args.episodes)
+    env = WargameEnv(num_agents=3, max_steps=100)
+    frames = rollout(env, lambda obs, info: env.oracle_actions(), EVAL_SEED, record_frames=True)["frames"]
+    print(f"oracle episode picture: {render_episode(frames, args.picture, title='oracle, N = 3')}")
+    print(f"env speed, N = 3: {measure_speed(3, 1):.0f} env-steps/s at 1 copy, {measure_speed(3, 16):.0f} at 16")
+
+
+if __name__ == "__main__":
+    _main()

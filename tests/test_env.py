@@ -1,0 +1,260 @@
+"""Behaviour of the shared world: shapes, determinism, physics rules, reward, baselines, pictures."""
+
+import numpy as np
+import pytest
+
+import env_wargame
+from env_wargame import WargameEnv
+
+
+def random_actions(env, seed=0):
+    return np.random.default_rng(seed).uniform(-1, 1, (env.num_envs, env.num_agents, 3))
+
+
+def quiet_env(**kwargs):
+    """One copy, no radars: rewards are the coverage term of Eq. (10) alone."""
+    env = WargameEnv(num_agents=kwargs.pop("num_agents", 2), num_radars=0, seed=0, **kwargs)
+    env.reset()
+    return env
+
+
+@pytest.mark.parametrize("num_agents", [3, 6, 9])
+@pytest.mark.parametrize("num_envs", [1, 4])
+def test_shapes_and_dtypes(num_agents, num_envs):
+    env = WargameEnv(num_agents=num_agents, num_envs=num_envs, seed=1)
+    obs, info = env.reset()
+    assert obs.shape == (num_envs, num_agents, env.obs_dim) and obs.dtype == np.float32
+    obs, rewards, terminated, truncated, info = env.step(random_actions(env))
+    E, N = num_envs, num_agents
+    assert obs.shape == (E, N, env.obs_dim) and obs.dtype == np.float32
+    assert rewards.shape == (E, N) and rewards.dtype == np.float32
+    assert terminated.shape == truncated.shape == (E,) and terminated.dtype == truncated.dtype == bool
+    expected = {"adj": ((E, N, N), bool), "pos": ((E, N, 3), np.float32), "collisions": ((E,), np.int64),
+                "detected": ((E, N), bool), "at_goal": ((E, N), bool), "success": ((E,), bool)}
+    for key, (shape, dtype) in expected.items():
+        assert info[key].shape == shape and info[key].dtype == dtype, key
+    assert np.isfinite(obs).all() and np.isfinite(rewards).all()
+    assert env.act_dim == 3
+
+
+def test_obs_dim_does_not_depend_on_num_agents():
+    assert len({WargameEnv(num_agents=n).obs_dim for n in (2, 3, 6, 9, 20)}) == 1
+
+
+def test_rewards_are_shared_and_episode_truncates_at_horizon():
+    env = WargameEnv(num_agents=3, num_envs=2, max_steps=5, seed=0)
+    env.reset()
+    for t in range(5):
+        _, rewards, terminated, truncated, _ = env.step(random_actions(env, t))
+        assert (rewards == rewards[:, :1]).all()
+        assert not terminated.any()
+        assert truncated.all() == (t == 4)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(random_actions(env))
+
+
+def rollout_observations(env, seed, steps=30):
+    obs, _ = env.reset(seed=seed)
+    trace = [obs]
+    for t in range(steps):
+        obs, rewards, _, truncated, _ = env.step(random_actions(env, t))
+        trace += [obs, rewards]
+        if truncated.all():
+            env.reset()
+    return trace
+
+
+def test_same_seed_same_trajectory_bit_for_bit():
+    used = WargameEnv(num_agents=6, num_envs=3)
+    rollout_observations(used, seed=99)  # an env with history must replay a seed exactly like a fresh one
+    first = rollout_observations(used, seed=7)
+    second = rollout_observations(WargameEnv(num_agents=6, num_envs=3), seed=7)
+    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+    other = rollout_observations(WargameEnv(num_agents=6, num_envs=3), seed=8)
+    assert not np.array_equal(first[0], other[0])
+
+
+def test_out_of_range_actions_are_clipped():
+    a, b = WargameEnv(seed=3), WargameEnv(seed=3)
+    a.reset(), b.reset()
+    actions = random_actions(a)
+    actions[..., 0] = 5.0
+    actions[..., 2] = -7.0
+    clipped = np.clip(actions, -1, 1)
+    for _ in range(3):
+        assert np.array_equal(a.step(actions)[0], b.step(clipped)[0])
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((1, 3, 2)), r"\[num_envs, num_agents, 3\] = \[1, 3, 3\]"),
+    (np.zeros((3, 3)), r"\[1, 3, 3\]"),
+    (np.full((1, 3, 3), np.nan), "finite"),
+    (np.full((1, 3, 3), np.inf), "finite"),
+])
+def test_bad_actions_raise_a_clear_error(bad, message):
+    env = WargameEnv(seed=0)
+    env.reset()
+    with pytest.raises(ValueError, match=message):
+        env.step(bad)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"num_agents": 0}, "num_agents must be a positive integer"),
+    ({"num_envs": -1}, "num_envs must be a positive integer"),
+    ({"max_steps": 2.5}, "max_steps must be a positive integer"),
+    ({"num_radars": -1}, "num_radars must be a non-negative integer"),
+    ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
+])
+def test_bad_construction_raises_a_clear_error(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        WargameEnv(**kwargs)
+
+
+def test_step_before_reset_and_bad_placement_raise():
+    env = WargameEnv()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros((1, 3, 3)))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"xy must have shape \[1, 3, 2\]"):
+        env.place(xy=np.zeros((3, 2)))
+
+
+def head_on(env, z):
+    """Two UAVs 0.12 apart flying at each other for five steps: (total collisions, rewards, final xy)."""
+    env.place(xy=[[[-0.06, 0.0], [0.06, 0.0]]], z=[z], vel=np.zeros((1, 2, 2)),
+              targets=[[[-0.5, 0.5], [0.5, 0.5]]])
+    push = np.array([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
+    collisions, rewards = 0, []
+    for _ in range(5):
+        _, reward, _, _, info = env.step(push)
+        collisions += int(info["collisions"][0])
+        rewards.append(float(reward[0, 0]))
+    return collisions, rewards, env.xy[0].copy()
+
+
+def test_collision_at_equal_altitude_costs_beta():
+    env = quiet_env()
+    collisions, rewards, xy = head_on(env, z=[0.5, 0.55])
+    assert collisions >= 1
+    assert rewards[0] == pytest.approx(-env.beta)
+    assert xy[0, 0] < xy[1, 0]  # pymunk kept them apart: no pass-through
+    # beta is large enough that colliding is never better than any collision-free step
+    assert env.beta >= env.num_agents * 2 * np.sqrt(2) * env.arena_half
+
+
+def test_uavs_at_separated_altitudes_pass_over_each_other():
+    env = quiet_env()
+    collisions, rewards, xy = head_on(env, z=[0.1, 0.9])
+    assert collisions == 0
+    assert all(r > -2.0 for r in rewards)  # about the two targets' distances, far from -beta
+    assert xy[0, 0] > xy[1, 0]  # they swapped sides: the contact was rejected
+
+
+def test_reward_is_the_coverage_term_of_eq_10():
+    env = quiet_env(num_agents=3)
+    targets = np.array([[[0.0, 0.0], [0.5, 0.0], [-0.5, 0.5]]])
+    xy = np.array([[[0.1, 0.0], [0.6, -0.5], [-0.4, -0.5]]])  # UAVs 0.1, 0.5 and ~1.0 from the targets
+    env.place(xy=xy, z=[[0.1, 0.4, 0.7]], vel=np.zeros((1, 3, 2)), targets=targets)
+    _, rewards, _, _, _ = env.step(np.zeros((1, 3, 3)))
+    distances = np.linalg.norm(targets[0][:, None] - env.xy[0][None], axis=-1)  # [target, uav]
+    assert rewards[0, 0] == pytest.approx(-distances.min(axis=1).sum(), rel=1e-5)
+
+
+def test_assigned_goals_reward_and_observation_use_the_own_target():
+    env = WargameEnv(num_agents=2, num_radars=0, assigned_goals=True, seed=0)
+    env.reset()
+    obs, _ = env.place(xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]], vel=np.zeros((1, 2, 2)))
+    assert obs[0, 0, 5:8] == pytest.approx([0.5, 0.4, 1.0])  # first target slot: own target, present
+    assert obs[0, 0, 8:14] == pytest.approx(np.zeros(6))  # the other slots are empty
+    _, rewards, _, _, _ = env.step(np.zeros((1, 2, 3)))
+    own = np.linalg.norm(env.xy[0] - np.array([[0.5, 0.4], [0.0, 0.1]]), axis=-1)
+    assert rewards[0, 0] == pytest.approx(-own.sum(), rel=1e-5)
+
+
+def test_radar_sees_high_flight_from_far_and_misses_low_flight():
+    env = WargameEnv(num_agents=1, num_radars=1, seed=0)
+    env.reset()
+    obs, info = env.place(xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]], vel=np.zeros((1, 1, 2)))
+    assert info["detected"][0, 0]
+    radar_slot = 5 + 3 * env.k_nearest + 4 * env.k_nearest
+    assert obs[0, 0, radar_slot:radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])  # dx, dy, sees me, present
+    obs, info = env.place(z=[[env.z_min]])
+    assert not info["detected"][0, 0]
+    assert obs[0, 0, radar_slot + 2] == 0.0 and obs[0, 0, radar_slot + 3] == 1.0  # the UAV still sees the radar
+    _, rewards_low, _, _, _ = env.step(np.zeros((1, 1, 3)))
+    env.place(z=[[env.z_max]])
+    _, rewards_high, _, _, _ = env.step(np.zeros((1, 1, 3)))
+    assert rewards_high[0, 0] < rewards_low[0, 0]  # the detection penalty
+
+
+def test_adjacency_matches_brute_force_distances():
+    env = WargameEnv(num_agents=9, num_envs=3, seed=5)
+    env.reset()
+    for t in range(10):
+        _, _, _, _, info = env.step(random_actions(env, t))
+        pos = info["pos"].astype(np.float64)
+        for e in range(3):
+            for i in range(9):
+                for j in range(9):
+                    close = np.hypot(*(pos[e, i, :2] - pos[e, j, :2])) < env.comm_range
+                    assert info["adj"][e, i, j] == (close and i != j)
+
+
+def test_success_when_every_target_is_covered():
+    env = quiet_env(num_agents=3)
+    targets = np.array([[[0.0, 0.0], [0.5, 0.0], [-0.5, 0.5]]])
+    _, info = env.place(xy=targets + 0.01, z=[[0.1, 0.4, 0.7]], targets=targets)
+    assert info["success"][0] and info["at_goal"][0].all()
+    xy = targets.copy()
+    xy[0, 2] = [0.5, 0.05]  # two UAVs on the second target, none on the third
+    _, info = env.place(xy=xy)
+    assert not info["success"][0] and info["at_goal"][0].all()
+
+
+def test_oracle_beats_random_by_a_wide_margin():
+    for n in (3, 9):
+        base = env_wargame.baselines(n, episodes=10)
+        assert base["oracle"]["success_rate"] >= 0.9
+        gap = base["oracle"]["team_return"] - base["random"]["team_return"]
+        assert gap > 0.8 * abs(base["random"]["team_return"])
+
+
+def test_baselines_are_held_fixed():
+    """The world's difficulty is set once: these numbers move only when the world itself changes."""
+    base = env_wargame.baselines(3)
+    assert base["random"]["team_return"] == pytest.approx(-188.24, abs=0.01)
+    assert base["oracle"]["team_return"] == pytest.approx(-12.67, abs=0.01)
+    assert base["oracle"]["success_rate"] == 1.0
+    assert base["oracle"]["steps_to_goal_mean"] == pytest.approx(13.1, abs=0.05)
+    assert env_wargame.normalized_score(base["oracle"]["team_return"], base) == pytest.approx(1.0)
+    assert env_wargame.normalized_score(base["random"]["team_return"], base) == pytest.approx(0.0)
+
+
+def test_rollout_counts_steps_to_goal():
+    env = WargameEnv(num_agents=3, num_envs=4, max_steps=40)
+    result = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=2)
+    summary = env_wargame.summarize(result)
+    assert result["success"].all()
+    assert ((1 <= result["steps_to_goal"]) & (result["steps_to_goal"] <= 40)).all()
+    assert summary["steps_to_goal_mean"] == pytest.approx(result["steps_to_goal"].mean())
+    assert len(summary["return_per_agent"]) == 3
+
+
+@pytest.mark.parametrize("suffix", ["png", "gif"])
+def test_render_episode_writes_a_picture(tmp_path, suffix):
+    env = WargameEnv(num_agents=3, max_steps=8)
+    frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0, record_frames=True)["frames"]
+    assert len(frames) == 9
+    path = env_wargame.render_episode(frames, str(tmp_path / f"episode.{suffix}"))
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    assert magic == (b"\x89PNG" if suffix == "png" else b"GIF8")
+
+
+def test_min_cost_matching_greedy_beyond_exact_size_is_a_permutation():
+    cost = np.random.default_rng(0).uniform(size=(5, 9, 9))
+    match = env_wargame._min_cost_matching(cost)
+    assert (np.sort(match, axis=1) == np.arange(9)).all()
+    exact = env_wargame._min_cost_matching(cost[:, :5, :5])
+    brute = min(env_wargame._permutations(5), key=lambda p: cost[0, np.arange(5), p].sum())
+    assert (exact[0] == brute).all()

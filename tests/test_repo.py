@@ -1,0 +1,34 @@
+"""The repository's promises: the README's quick start is what CI runs."""
+
+import pathlib
+import re
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def quick_start_commands():
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Quick start", 1)[1]
+    block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_quick_start_has_the_run_and_the_test_command():
+    run, test = quick_start_commands()
+    assert run.startswith("pip install -r requirements.txt && python ")
+    assert test == "pip install -r requirements.txt && python -m pytest"
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    ci_lines = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert quick_start_commands()[1] in ci_lines
+
+
+def test_quick_start_script_exists():
+    script = quick_start_commands()[0].split("&& python ", 1)[1].split()[0]
+    assert (ROOT / script).is_file()
+
+
+def test_torch_is_pinned_to_the_local_cpu_wheel():
+    requirements = (ROOT / "requirements.txt").read_text().splitlines()
+    assert "torch==2.13.0" in requirements
