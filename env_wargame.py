@@ -501,7 +501,8 @@ def render_episode(frames, path, title=None):
             dots.set_array(pos[t, :, 2])
             return lines, dots
 
-        FuncAnimation(fig, draw, frames=len(frames), blit=False).save(path, writer=PillowWriter(fps=10))
+        shown = range(0, len(frames), max(1, len(frames) // 50))  # at most ~50 frames keeps the GIF quick to write
+        FuncAnimation(fig, draw, frames=shown, blit=False).save(path, writer=PillowWriter(fps=8), dpi=60)
     else:
         fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)

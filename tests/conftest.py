@@ -1,0 +1,75 @@
+"""Helpers to run the algorithm scripts, in-process (fast) or as a subprocess (exit codes, signals)."""
+
+import contextlib
+import glob
+import json
+import os
+import pathlib
+import runpy
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+ALGORITHMS = [name for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
+              if (ROOT / f"{name}.py").exists()]
+TINY = ["--total-episodes", "32", "--num-envs", "16", "--learning-starts", "256", "--batch-size", "64",
+        "--buffer-size", "2000", "--update-every", "50", "--eval-episodes", "4", "--eval-max-steps", "20"]
+"""a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one round per 50"""
+
+
+def run_in_process(script, *flags):
+    """Run ROOT/<script>.py as __main__ with these flags; returns the SystemExit code (0 when it just ends)."""
+    try:
+        run_for_globals(script, *flags)
+        return 0
+    except SystemExit as stop:
+        return stop.code
+
+
+def run_for_globals(script, *flags):
+    """Run ROOT/<script>.py as __main__ and return its globals at the end (the buffer, the networks, ...)."""
+    argv = sys.argv
+    sys.argv = [f"{script}.py", *flags]
+    try:
+        return runpy.run_path(str(ROOT / f"{script}.py"), run_name="__main__")
+    finally:
+        sys.argv = argv
+
+
+def run_subprocess(script, *flags, **kwargs):
+    return subprocess.run([sys.executable, str(ROOT / f"{script}.py"), *flags], cwd=ROOT, capture_output=True,
+                          text=True, **kwargs)
+
+
+def only_run_dir(output_dir):
+    runs = glob.glob(os.path.join(output_dir, "*"))
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
+def read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+@pytest.fixture(params=ALGORITHMS)
+def algorithm(request):
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """One tiny training run per script, shared by the tests that only read its outputs."""
+    cache = {}
+
+    def get(script):
+        if script not in cache:
+            out = tmp_path_factory.mktemp(script)
+            with contextlib.redirect_stdout(open(os.devnull, "w")):
+                assert run_in_process(script, *TINY, "--output-dir", str(out)) == 0
+            cache[script] = only_run_dir(out)
+        return cache[script]
+
+    return get

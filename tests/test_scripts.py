@@ -1,0 +1,122 @@
+"""What every algorithm script promises its user: outputs, determinism, --eval-only, clear errors, Ctrl-C safety."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
+
+EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score", "success_rate",
+             "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "decision_ms"}
+
+
+def read_progress(run_dir):
+    with open(os.path.join(run_dir, "progress.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
+    done = run_subprocess(algorithm, *TINY, "--output-dir", str(tmp_path), timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    run_dir = only_run_dir(tmp_path)
+    for name in ("args.json", "progress.csv", "learning_curve.png", "model.pt", "eval.json", "trajectory.png"):
+        assert os.path.isfile(os.path.join(run_dir, name)), name
+    rows = read_progress(run_dir)
+    assert int(rows[-1]["episode"]) == 32 and int(rows[-1]["global_step"]) == 32 * 25
+    losses = [float(r["critic_loss"]) for r in rows if r["critic_loss"] != "nan"]
+    assert losses and all(loss == loss for loss in losses)  # updates ran and stayed finite
+    assert "update rounds" in done.stdout and " 0 update rounds" not in done.stdout
+    evaluation = read_json(os.path.join(run_dir, "eval.json"))
+    assert EVAL_KEYS <= set(evaluation)
+    assert evaluation["episodes"] == 4 and len(evaluation["return_per_agent"]) == 3
+    assert evaluation["decision_ms"] > 0
+
+
+def test_checkpoint_holds_state_dicts_and_args(algorithm, trained_run):
+    saved = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=False)
+    assert saved["variant"] == algorithm
+    assert saved["args"]["total_episodes"] == 32
+    assert {"actor", "critic", "target_actor", "target_critic"} <= set(saved)
+
+
+def test_same_seed_same_progress(algorithm, trained_run, tmp_path):
+    assert run_in_process(algorithm, *TINY, "--output-dir", str(tmp_path)) == 0
+    first, second = read_progress(trained_run(algorithm)), read_progress(only_run_dir(tmp_path))
+    clock = {"sps", "wall_time"}
+    assert [{k: v for k, v in r.items() if k not in clock} for r in first] == \
+           [{k: v for k, v in r.items() if k not in clock} for r in second]
+
+
+def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tmp_path):
+    run_dir = trained_run(algorithm)
+    code = run_in_process(algorithm, "--eval-only", "--checkpoint", os.path.join(run_dir, "model.pt"),
+                          "--output-dir", str(tmp_path))
+    assert code == 0
+    again = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
+    original = read_json(os.path.join(run_dir, "eval.json"))
+    for key in ("team_return", "normalized_score", "success_rate", "return_per_agent", "collisions"):
+        assert again[key] == original[key], key
+    assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))  # nothing was trained
+
+
+def fake_checkpoint(path, variant, num_agents=3):
+    torch.save({"variant": variant, "args": {"num_agents": num_agents}}, path)
+    return str(path)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--total-episodes", "0"], "--total-episodes must be a positive integer"),
+    (["--num-agents", "-2"], "--num-agents must be a positive integer"),
+    (["--batch-size", "4096", "--buffer-size", "1000"], "--batch-size 4096 is larger than --buffer-size 1000"),
+    (["--learning-starts", "10", "--batch-size", "64"], "--learning-starts 10 must be at least --batch-size 64"),
+    (["--tau", "0"], "--tau must be in (0, 1]"),
+    (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
+    (["--num-envs", "many"], "invalid int value: 'many'"),
+    (["--eval-only"], "--eval-only needs --checkpoint PATH"),
+    (["--eval-only", "--checkpoint", "missing.pt"], "checkpoint missing.pt does not exist"),
+])
+def test_bad_arguments_fail_with_one_sentence(algorithm, flags, message, tmp_path, capsys):
+    assert run_in_process(algorithm, *flags, "--output-dir", str(tmp_path)) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not os.listdir(tmp_path)  # it failed before any run folder was made
+
+
+def test_checkpoint_of_another_variant_is_refused(algorithm, tmp_path, capsys):
+    other = "graph_maddpg" if algorithm != "graph_maddpg" else "maddpg"
+    path = fake_checkpoint(tmp_path / "other.pt", other)
+    assert run_in_process(algorithm, "--eval-only", "--checkpoint", path, "--output-dir", str(tmp_path / "o")) == 2
+    assert f"was trained by {other}.py, not {algorithm}.py" in capsys.readouterr().err
+
+
+def test_unreadable_checkpoint_is_refused(algorithm, tmp_path, capsys):
+    path = tmp_path / "broken.pt"
+    path.write_bytes(b"not a checkpoint")
+    assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)) == 2
+    assert "cannot read checkpoint" in capsys.readouterr().err
+
+
+def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
+    flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
+    process = subprocess.Popen([sys.executable, str(ROOT / f"{algorithm}.py"), *flags], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until training has logged a few episodes and made update rounds
+        logs = [os.path.join(tmp_path, run, "progress.csv") for run in os.listdir(tmp_path)]
+        if logs and os.path.exists(logs[0]) and len(read_progress(os.path.dirname(logs[0]))) >= 5:
+            break
+        time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, (stdout[-1000:], stderr[-2000:])
+    run_dir = only_run_dir(tmp_path)
+    for name in ("model.pt", "progress.csv", "learning_curve.png"):
+        assert os.path.isfile(os.path.join(run_dir, name)), name
+    assert len(read_progress(run_dir)) >= 5
+    assert f"saved in {run_dir}" in stdout and "Traceback" not in stderr

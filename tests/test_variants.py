@@ -1,0 +1,59 @@
+"""The four scripts stay a lesson in diffs: shared blocks identical, each diff within its budget."""
+
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from conftest import ALGORITHMS, ROOT
+
+MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
+DIFF_BUDGETS = {("maddpg", "rmaddpg"): 90, ("maddpg", "graph_maddpg"): 120,
+                ("graph_maddpg", "graph_transformer_maddpg"): 150}
+"""changed lines (`diff a.py b.py | grep -c '^[<>]'`) each pair may use, from the issues"""
+
+
+def blocks(script):
+    """[(kind, title, text)] for every marked block: a marker line and all lines up to the next marker."""
+    found = []
+    for line in (ROOT / f"{script}.py").read_text().splitlines():
+        match = MARKER.match(line)
+        if match:
+            found.append((match.group(1), match.group(2).strip(), []))
+        elif found:
+            found[-1][2].append(line)
+    return [(kind, title, "\n".join(lines).rstrip()) for kind, title, lines in found]
+
+
+def shared_blocks(script):
+    return [(title, text) for kind, title, text in blocks(script) if kind == "TRY NOT TO MODIFY"]
+
+
+def test_maddpg_marks_its_shared_and_algorithm_blocks():
+    kinds = {kind for kind, _, _ in blocks("maddpg")}
+    assert kinds == {"TRY NOT TO MODIFY", "ALGO LOGIC"}
+    titles = [title for title, _ in shared_blocks("maddpg")]
+    assert len(titles) == len(set(titles)) >= 6
+    assert any("evaluation" in t for t in titles) and any("seeding" in t for t in titles)
+
+
+@pytest.mark.parametrize("script", [a for a in ALGORITHMS if a != "maddpg"])
+def test_shared_blocks_are_identical_to_maddpg(script):
+    reference, variant = shared_blocks("maddpg"), shared_blocks(script)
+    assert [t for t, _ in variant] == [t for t, _ in reference], "shared blocks added, removed or reordered"
+    for (title, text), (_, other) in zip(reference, variant):
+        assert other == text, f"'# TRY NOT TO MODIFY: {title}' differs from maddpg.py"
+
+
+def changed_lines(a, b):
+    out = subprocess.run(["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True)
+    return sum(line.startswith(("<", ">")) for line in out.stdout.splitlines())
+
+
+@pytest.mark.skipif(shutil.which("diff") is None, reason="needs the diff command")
+@pytest.mark.parametrize("pair, budget", DIFF_BUDGETS.items(), ids=lambda v: "-".join(v) if isinstance(v, tuple) else "")
+def test_diff_between_variants_stays_within_budget(pair, budget):
+    if not all(name in ALGORITHMS for name in pair):
+        pytest.skip(f"{' or '.join(pair)} not written yet")
+    assert changed_lines(*pair) <= budget
