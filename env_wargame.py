@@ -154,8 +154,9 @@ class WargameEnv:
         for name, value in [("xy", xy), ("z", z), ("vel", vel), ("targets", targets), ("radars", radars)]:
             if value is not None:
                 value = np.array(value, dtype=np.float64)
-                if value.shape != getattr(self, name).shape:
-                    raise ValueError(f"{name} must have shape {list(getattr(self, name).shape)}, got {list(value.shape)}")
+                expected = getattr(self, name).shape
+                if value.shape != expected:
+                    raise ValueError(f"{name} must have shape {list(expected)}, got {list(value.shape)}")
                 setattr(self, name, value)
         self.z = np.clip(self.z, self.z_min, self.z_max)
         self._build_space()
@@ -537,7 +538,8 @@ def _print_baselines(agent_counts, episodes):
 
 def _main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--benchmark", action="store_true", help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
+    parser.add_argument("--benchmark", action="store_true",
+                        help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per baseline")
     parser.add_argument("--picture", default="runs/env_demo.png", help="where to write the oracle's episode")
     args = parser.parse_args()

@@ -4,9 +4,8 @@ Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised crit
 trained with the critic loss of Eq. (6)-(7) and the policy gradient of Eq. (8)-(9).
 Each network carries a GRU state p_i through the episode (Eq. 5), reset to zero when the episode starts.
 The N actors (and the N critics) have weights of their own, stacked on an agent axis (AgentLinear),
-so one batched matrix product runs all N. Per-agent tensors are [batch, num_agents, dim] throughout.
-
-    diff maddpg.py rmaddpg.py    # what one idea costs in code
+so one batched matrix product runs all N.
+Per-agent tensors are [batch, num_agents, dim] throughout.
 """
 
 import argparse
@@ -53,7 +52,7 @@ class Args:
     num_agents: int = 3
     """number of UAVs (and of targets)"""
     num_envs: int = 32
-    """env copies stepped together; each copy stepping once is one env step (32: 5,700 env-steps/s vs 5,000 at 16)"""
+    """env copies stepped together; each copy stepping once is one env step (32 ran maddpg.py 15% faster than 16)"""
     max_steps: int = 25
     """training episode length in steps (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
@@ -69,7 +68,7 @@ class Args:
     capture_gif: bool = False
     """also write an animated GIF of the first evaluation episode next to trajectory.png (a few seconds more)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 60_000  # 1.5M env steps: 15 CPU minutes
+    total_episodes: int = 56_000  # 1.4M env steps: 15 CPU minutes
     """training episodes, counted over all env copies (the paper: 25,000; the default fits the README's time bar)"""
     buffer_size: int = 200_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
@@ -86,7 +85,7 @@ class Args:
     hidden_dim: int = 64
     """width of the two hidden layers of every actor and critic (MADDPG: 64)"""
     max_grad_norm: float = 0.5
-    """gradient norm clip, per agent (MADDPG: 0.5)"""
+    """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, which keeps tanh from saturating (MADDPG: 1e-3)"""
     actor_rnn: bool = True
@@ -134,12 +133,17 @@ def parse_args(argv=None):
             parser.add_argument(flag, type=int, nargs="*", help=help_text)
         else:
             parser.add_argument(flag, type=kind, help=help_text)
-    given = vars(parser.parse_args(argv))  # only the flags the user typed
-    args = Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+    given = as_fields(vars(parser.parse_args(argv)))  # only the flags the user typed
+    args = Args(**given)
     if args.eval_only:
         args = args_from_checkpoint(args, given)
     check_args(args)
     return args
+
+
+def as_fields(values):
+    """Values for Args fields; lists (from nargs or JSON) become the tuples the dataclass holds."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
 
 
 def check_args(args):
@@ -167,8 +171,7 @@ def args_from_checkpoint(args, given):
         fail("--eval-only needs --checkpoint PATH, a model.pt written by this script")
     saved = load_checkpoint(args.checkpoint)
     known = {f.name for f in dataclasses.fields(Args)}
-    merged = {k: tuple(v) if isinstance(v, list) else v for k, v in saved["args"].items() if k in known}
-    merged.update((k, tuple(v) if isinstance(v, list) else v) for k, v in given.items())
+    merged = {**{k: v for k, v in as_fields(saved["args"]).items() if k in known}, **given}
     if not SIZE_AGNOSTIC and merged.get("num_agents") != saved["args"]["num_agents"]:
         fail(f"{args.checkpoint} was trained with {saved['args']['num_agents']} UAVs and {VARIANT}.py can only act "
              f"for that many (graph_maddpg.py can act for any number)")
@@ -269,7 +272,7 @@ def make_policy(actor, device):
     memory = {}  # the actor's state, zero at the first step of each rollout (a fresh act_fn per rollout)
 
     def act_fn(obs, info):
-        with torch.no_grad():
+        with torch.inference_mode():
             obs = torch.as_tensor(obs, device=device)
             h = memory.get("h", torch.zeros(*obs.shape[:2], actor.head.weight.shape[1], device=device))
             actions, _, memory["h"] = actor(obs, h)

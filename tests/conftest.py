@@ -19,6 +19,12 @@ TINY = ["--total-episodes", "32", "--num-envs", "16", "--learning-starts", "256"
 """a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one round per 50"""
 
 
+def changed_lines(a, b):
+    """What `diff a.py b.py | grep -c '^[<>]'` prints: removed plus added lines between two scripts."""
+    out = subprocess.run(["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True)
+    return sum(line.startswith(("<", ">")) for line in out.stdout.splitlines())
+
+
 def run_in_process(script, *flags):
     """Run ROOT/<script>.py as __main__ with these flags; returns the SystemExit code (0 when it just ends)."""
     try:

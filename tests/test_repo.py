@@ -3,6 +3,8 @@
 import pathlib
 import re
 
+from conftest import changed_lines
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
@@ -32,3 +34,11 @@ def test_quick_start_script_exists():
 def test_torch_is_pinned_to_the_local_cpu_wheel():
     requirements = (ROOT / "requirements.txt").read_text().splitlines()
     assert "torch==2.13.0" in requirements
+
+
+def test_readme_diff_sizes_are_current():
+    readme = (ROOT / "README.md").read_text()
+    claims = re.findall(r"`diff (\w+)\.py (\w+)\.py`: (\d+) changed lines", readme)
+    assert claims, "the README has no section on how the variants differ"
+    for a, b, claimed in claims:
+        assert changed_lines(a, b) == int(claimed), (a, b)

@@ -2,11 +2,10 @@
 
 import re
 import shutil
-import subprocess
 
 import pytest
 
-from conftest import ALGORITHMS, ROOT
+from conftest import ALGORITHMS, ROOT, changed_lines
 
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
 DIFF_BUDGETS = {("maddpg", "rmaddpg"): 90, ("maddpg", "graph_maddpg"): 120,
@@ -46,14 +45,9 @@ def test_shared_blocks_are_identical_to_maddpg(script):
         assert other == text, f"'# TRY NOT TO MODIFY: {title}' differs from maddpg.py"
 
 
-def changed_lines(a, b):
-    out = subprocess.run(["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True)
-    return sum(line.startswith(("<", ">")) for line in out.stdout.splitlines())
-
-
 @pytest.mark.skipif(shutil.which("diff") is None, reason="needs the diff command")
-@pytest.mark.parametrize("pair, budget", DIFF_BUDGETS.items(), ids=lambda v: "-".join(v) if isinstance(v, tuple) else "")
-def test_diff_between_variants_stays_within_budget(pair, budget):
+@pytest.mark.parametrize("pair", DIFF_BUDGETS, ids="-".join)
+def test_diff_between_variants_stays_within_budget(pair):
     if not all(name in ALGORITHMS for name in pair):
         pytest.skip(f"{' or '.join(pair)} not written yet")
-    assert changed_lines(*pair) <= budget
+    assert changed_lines(*pair) <= DIFF_BUDGETS[pair]

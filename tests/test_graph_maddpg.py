@@ -1,0 +1,106 @@
+"""Graph MADDPG's invariants: shared weights, permutation equivariance, isolated UAVs, any number of UAVs."""
+
+import contextlib
+import os
+import runpy
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
+
+graph = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg_module")  # definitions only
+OBS, ACT, HIDDEN, TAPS = 38, 3, 16, 3
+
+
+def networks(seed=0):
+    torch.manual_seed(seed)
+    return graph["Actor"](OBS, ACT, HIDDEN, TAPS), graph["Critic"](OBS, ACT, HIDDEN, TAPS)
+
+
+def random_graph(batch, n, seed=0):
+    adj = np.random.default_rng(seed).random((batch, n, n)) < 0.5
+    adj = adj | adj.transpose(0, 2, 1)
+    adj[:, np.arange(n), np.arange(n)] = False
+    return adj
+
+
+def test_normalized_adjacency_averages_neighbours_and_leaves_isolated_rows_zero():
+    adj = random_graph(4, 5)
+    adj[:, 2, :] = adj[:, :, 2] = False  # UAV 2 is isolated
+    S = graph["normalized_adjacency"](adj, "cpu")
+    row_sums = S.sum(dim=-1)
+    assert torch.isfinite(S).all()
+    assert torch.all(row_sums[:, 2] == 0)
+    connected = torch.as_tensor(adj.any(axis=-1))
+    assert torch.allclose(row_sums[connected], torch.ones(int(connected.sum())))
+
+
+@pytest.mark.parametrize("n", [3, 9])
+def test_actor_and_critic_are_permutation_equivariant(n):
+    actor, critic = networks()
+    obs, actions = torch.randn(4, n, OBS), torch.rand(4, n, ACT) * 2 - 1
+    adj = random_graph(4, n, seed=n)
+    perm = torch.randperm(n)
+    S = graph["normalized_adjacency"](adj, "cpu")
+    S_perm = graph["normalized_adjacency"](adj[:, perm][:, :, perm], "cpu")
+    assert torch.allclose(actor(obs, S)[0][:, perm], actor(obs[:, perm], S_perm)[0], atol=1e-5)
+    assert torch.allclose(critic(obs, actions)[:, perm], critic(obs[:, perm], actions[:, perm]), atol=1e-5)
+
+
+def test_isolated_uav_gets_a_finite_action_from_its_own_features():
+    actor, _ = networks()
+    obs = torch.randn(2, 3, OBS)
+    no_edges = graph["normalized_adjacency"](np.zeros((2, 3, 3), dtype=bool), "cpu")
+    actions = actor(obs, no_edges)[0]
+    assert torch.isfinite(actions).all()
+    changed = obs.clone()
+    changed[:, 0] += 1.0
+    assert not torch.allclose(actor(changed, no_edges)[0][:, 0], actions[:, 0])  # tap 0 still acts
+    assert torch.equal(actor(changed, no_edges)[0][:, 1:], actions[:, 1:])  # and nothing else reaches the others
+
+
+def test_same_weights_act_for_3_and_9_uavs():
+    actor, critic = networks()
+    for n in (3, 9):
+        obs = torch.randn(2, n, OBS)
+        assert actor(obs, graph["normalized_adjacency"](random_graph(2, n), "cpu"))[0].shape == (2, n, ACT)
+        assert critic(obs, torch.rand(2, n, ACT)).shape == (2, n)
+
+
+def test_critic_rows_match_the_plain_call():
+    _, critic = networks()
+    obs, actions = torch.randn(5, 4, OBS), torch.rand(5, 4, ACT)
+    assert torch.allclose(critic(obs, actions.unsqueeze(1).expand(5, 4, 4, ACT)), critic(obs, actions), atol=1e-6)
+
+
+def test_actor_gradient_of_q_i_comes_only_through_a_i():
+    """Q_i's gradient reaches the shared actor only through UAV i's own action."""
+    actor, critic = networks()
+    obs, stored = torch.randn(6, 3, OBS), torch.rand(6, 3, ACT) * 2 - 1
+    new_actions = actor(obs, graph["normalized_adjacency"](random_graph(6, 3), "cpu"))[0]
+    new_actions.retain_grad()
+    own = torch.eye(3, dtype=torch.bool).view(1, 3, 3, 1)
+    joint = torch.where(own, new_actions.unsqueeze(1), stored.unsqueeze(1))
+    critic(obs, joint)[:, 1].sum().backward()
+    assert torch.all(new_actions.grad[:, [0, 2]] == 0) and new_actions.grad[:, 1].abs().sum() > 0
+
+
+def test_zero_shot_evaluation_round_trip(trained_run, tmp_path):
+    checkpoint = os.path.join(trained_run("graph_maddpg"), "model.pt")
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        code = run_in_process("graph_maddpg", "--eval-only", "--checkpoint", checkpoint, "--eval-num-agents", "6", "9",
+                              "--output-dir", str(tmp_path))
+    assert code == 0
+    evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
+    assert evaluation["num_agents"] == 3 and set(evaluation["by_num_agents"]) == {"6", "9"}
+    for n, block in evaluation["by_num_agents"].items():
+        assert block["num_agents"] == int(n) and len(block["return_per_agent"]) == int(n)
+        assert {"normalized_score", "success_rate", "steps_to_goal_mean", "decision_ms"} <= set(block)
+
+
+def test_trains_directly_on_six_uavs(tmp_path):
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("graph_maddpg", *TINY, "--num-agents", "6", "--output-dir", str(tmp_path)) == 0
+    assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["num_agents"] == 6

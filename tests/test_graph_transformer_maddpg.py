@@ -1,0 +1,114 @@
+"""The paper's method: attention confined to the graph, permutation equivariance, GRU states, ablations, any N."""
+
+import contextlib
+import os
+import runpy
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals, run_in_process
+
+gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")  # definitions only
+OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, 16, 3, 4
+SIZES = (OBS, ACT, HIDDEN, TAPS, HEADS)
+
+
+def random_world(batch, n, seed=0):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1, 1, (batch, n, 3)).astype(np.float32)
+    adj = np.linalg.norm(pos[:, :, None, :2] - pos[:, None, :, :2], axis=-1) < 1.0
+    adj[:, np.arange(n), np.arange(n)] = False
+    return torch.randn(batch, n, OBS, generator=torch.Generator().manual_seed(seed)), adj, pos
+
+
+def test_attention_weights_sum_to_one_over_neighbours_and_self_only():
+    torch.manual_seed(0)
+    layer = gt["GraphAttention"](OBS, HIDDEN, HEADS)
+    obs, adj, pos = random_world(8, 6)
+    adj[:, 4, :] = adj[:, :, 4] = False  # UAV 4 is isolated
+    graph = gt["make_graph"](adj, pos, "cpu")
+    out = layer(obs, graph)
+    weights, _ = layer.attention(obs, graph)  # [batch, i, j, heads]
+    assert torch.isfinite(out).all()
+    assert torch.allclose(weights.sum(dim=2), torch.ones(8, 6, HEADS), atol=1e-6)
+    allowed = torch.as_tensor(adj) | torch.eye(6, dtype=torch.bool)
+    assert torch.all(weights[~allowed] == 0)
+    assert torch.allclose(weights[:, 4, 4], torch.ones(8, HEADS))  # an isolated UAV attends to itself alone
+
+
+def test_edge_features_are_offsets_and_distances():
+    pos = np.array([[[0.0, 0.0, 0.1], [0.3, 0.4, 0.5]]], dtype=np.float32)
+    graph = gt["make_graph"](np.zeros((1, 2, 2), dtype=bool), pos, "cpu")
+    assert torch.allclose(graph["edges"][0, 0, 1], torch.tensor([0.3, 0.4, 0.4, 0.41**0.5]), atol=1e-6)
+    assert torch.all(graph["mask"][0] == torch.eye(2, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("transformer", [True, False])
+def test_actor_and_critic_are_permutation_equivariant(transformer):
+    torch.manual_seed(0)
+    actor, critic = gt["Actor"](*SIZES, transformer), gt["Critic"](*SIZES, transformer)
+    obs, adj, pos = random_world(4, 5, seed=1)
+    h, actions = torch.randn(4, 5, HIDDEN), torch.rand(4, 5, ACT)
+    perm = torch.randperm(5)
+    graph = gt["make_graph"](adj, pos, "cpu")
+    graph_perm = gt["make_graph"](adj[:, perm][:, :, perm], pos[:, perm], "cpu")
+    a, _, h_next = actor(obs, graph, h)
+    a_perm, _, h_next_perm = actor(obs[:, perm], graph_perm, h[:, perm])
+    assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(h_next[:, perm], h_next_perm, atol=1e-5)
+    q, _ = critic(obs, actions, torch.as_tensor(pos), h)
+    q_perm, _ = critic(obs[:, perm], actions[:, perm], torch.as_tensor(pos[:, perm]), h[:, perm])
+    assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
+
+
+def test_isolated_uav_acts_finitely_and_the_same_weights_serve_any_n():
+    torch.manual_seed(0)
+    actor = gt["Actor"](*SIZES)
+    for n in (1, 3, 9):
+        obs, _, pos = random_world(2, n)
+        alone = gt["make_graph"](np.zeros((2, n, n), dtype=bool), pos, "cpu")
+        actions = actor(obs, alone, torch.zeros(2, n, HIDDEN))[0]
+        assert actions.shape == (2, n, ACT) and torch.isfinite(actions).all()
+
+
+def test_no_rnn_ignores_the_state():
+    torch.manual_seed(0)
+    actor = gt["Actor"](*SIZES, True, False)
+    obs, adj, pos = random_world(3, 3)
+    graph = gt["make_graph"](adj, pos, "cpu")
+    assert torch.equal(actor(obs, graph, torch.zeros(3, 3, HIDDEN))[0], actor(obs, graph, torch.randn(3, 3, HIDDEN))[0])
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gt")
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        return run_for_globals("graph_transformer_maddpg", *TINY, "--output-dir", str(out))
+
+
+def test_states_reset_at_every_episode_start_and_carry_within(finished):
+    buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
+    step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
+    for key in ("actor_h", "critic_h"):
+        assert np.all(buffer[key][:filled][step_in_episode == 0] == 0), key
+        assert np.all(np.abs(buffer[key][:filled][step_in_episode > 0]).sum(axis=(1, 2)) > 0), key
+    assert buffer["pos"].shape == (args.buffer_size, 3, 3) and buffer["adj"].dtype == bool
+
+
+@pytest.mark.parametrize("flag", ["--no-actor-transformer", "--no-critic-transformer", "--no-rnn"])
+def test_ablation_flags_train(flag, tmp_path):
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)) == 0
+    assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4
+
+
+def test_zero_shot_evaluation_round_trip(trained_run, tmp_path):
+    checkpoint = os.path.join(trained_run("graph_transformer_maddpg"), "model.pt")
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        code = run_in_process("graph_transformer_maddpg", "--eval-only", "--checkpoint", checkpoint,
+                              "--eval-num-agents", "6", "9", "--output-dir", str(tmp_path))
+    assert code == 0
+    evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
+    assert set(evaluation["by_num_agents"]) == {"6", "9"}
+    assert all(len(b["return_per_agent"]) == int(n) for n, b in evaluation["by_num_agents"].items())
