@@ -268,7 +268,7 @@ def evaluate(policy_factory, args, num_agents, picture_prefix=None):
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
     stats["decision_ms"] = decision_ms(policy_factory(), num_agents, args.eval_max_steps)
     if picture_prefix:
-        title = f"{VARIANT}, N = {num_agents}, evaluation episode 0"
+        title = f"{VARIANT}, N = {num_agents}, evaluation 0"
         env_wargame.render_episode(result["frames"], picture_prefix + ".png", title=title)
         if args.capture_gif:
             env_wargame.render_episode(result["frames"], picture_prefix + ".gif", title=title)
