@@ -258,3 +258,12 @@ def test_min_cost_matching_greedy_beyond_exact_size_is_a_permutation():
     exact = env_wargame._min_cost_matching(cost[:, :5, :5])
     brute = min(env_wargame._permutations(5), key=lambda p: cost[0, np.arange(5), p].sum())
     assert (exact[0] == brute).all()
+
+
+def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, monkeypatch):
+    picture = tmp_path / "demo.png"
+    monkeypatch.setattr("sys.argv", ["env_wargame.py", "--episodes", "4", "--picture", str(picture)])
+    env_wargame._main()
+    out = capsys.readouterr().out
+    assert "oracle" in out and "random" in out and "env-steps/s" in out
+    assert picture.is_file()
