@@ -87,19 +87,6 @@ def test_actor_gradient_of_q_i_comes_only_through_a_i():
     assert torch.all(new_actions.grad[:, [0, 2]] == 0) and new_actions.grad[:, 1].abs().sum() > 0
 
 
-def test_zero_shot_evaluation_round_trip(trained_run, tmp_path):
-    checkpoint = os.path.join(trained_run("graph_maddpg"), "model.pt")
-    with contextlib.redirect_stdout(open(os.devnull, "w")):
-        code = run_in_process("graph_maddpg", "--eval-only", "--checkpoint", checkpoint, "--eval-num-agents", "6", "9",
-                              "--output-dir", str(tmp_path))
-    assert code == 0
-    evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
-    assert evaluation["num_agents"] == 3 and set(evaluation["by_num_agents"]) == {"6", "9"}
-    for n, block in evaluation["by_num_agents"].items():
-        assert block["num_agents"] == int(n) and len(block["return_per_agent"]) == int(n)
-        assert {"normalized_score", "success_rate", "steps_to_goal_mean", "decision_ms"} <= set(block)
-
-
 def test_trains_directly_on_six_uavs(tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process("graph_maddpg", *TINY, "--num-agents", "6", "--output-dir", str(tmp_path)) == 0

@@ -101,14 +101,3 @@ def test_ablation_flags_train(flag, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process("graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)) == 0
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4
-
-
-def test_zero_shot_evaluation_round_trip(trained_run, tmp_path):
-    checkpoint = os.path.join(trained_run("graph_transformer_maddpg"), "model.pt")
-    with contextlib.redirect_stdout(open(os.devnull, "w")):
-        code = run_in_process("graph_transformer_maddpg", "--eval-only", "--checkpoint", checkpoint,
-                              "--eval-num-agents", "6", "9", "--output-dir", str(tmp_path))
-    assert code == 0
-    evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
-    assert set(evaluation["by_num_agents"]) == {"6", "9"}
-    assert all(len(b["return_per_agent"]) == int(n) for n, b in evaluation["by_num_agents"].items())

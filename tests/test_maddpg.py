@@ -66,7 +66,7 @@ def test_actor_gradient_of_q_i_reaches_only_actor_i():
 
 def test_gradient_clip_is_per_agent():
     actor, _ = networks()
-    for k, param in enumerate(actor.parameters()):
+    for param in actor.parameters():
         param.grad = torch.ones_like(param)
         param.grad[0] *= 100.0  # agent 0 has a huge gradient, agents 1 and 2 a small one
         param.grad[1:] *= 1e-4

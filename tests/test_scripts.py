@@ -2,6 +2,7 @@
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import time
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
+from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
 
 EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score", "success_rate",
              "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "decision_ms"}
@@ -31,7 +32,7 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
     assert int(rows[-1]["episode"]) == 32 and int(rows[-1]["global_step"]) == 32 * 25
     losses = [float(r["critic_loss"]) for r in rows if r["critic_loss"] != "nan"]
     assert losses and all(loss == loss for loss in losses)  # updates ran and stayed finite
-    assert "update rounds" in done.stdout and " 0 update rounds" not in done.stdout
+    assert int(re.search(r"(\d+) update rounds", done.stdout).group(1)) > 0
     evaluation = read_json(os.path.join(run_dir, "eval.json"))
     assert EVAL_KEYS <= set(evaluation)
     assert evaluation["episodes"] == 4 and len(evaluation["return_per_agent"]) == 3
@@ -63,6 +64,19 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
     for key in ("team_return", "normalized_score", "success_rate", "return_per_agent", "collisions"):
         assert again[key] == original[key], key
     assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))  # nothing was trained
+
+
+@pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
+def test_zero_shot_evaluation_round_trip(script, trained_run, tmp_path):
+    checkpoint = os.path.join(trained_run(script), "model.pt")
+    code = run_in_process(script, "--eval-only", "--checkpoint", checkpoint, "--eval-num-agents", "6", "9",
+                          "--output-dir", str(tmp_path))
+    assert code == 0
+    evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
+    assert evaluation["num_agents"] == 3 and set(evaluation["by_num_agents"]) == {"6", "9"}
+    for n, block in evaluation["by_num_agents"].items():
+        assert block["num_agents"] == int(n) and len(block["return_per_agent"]) == int(n)
+        assert EVAL_KEYS <= set(block)
 
 
 def fake_checkpoint(path, variant, num_agents=3):
