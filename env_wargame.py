@@ -527,13 +527,12 @@ def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
 
 def _print_baselines(agent_counts, episodes):
     print(f"baselines on {episodes} fixed evaluation episodes of 100 steps (team return = sum over steps)")
-    print(f"{'N':>3} {'policy':>7} {'team return':>12} {'per agent':>10} {'success':>8} {'steps to goal':>14} "
-          f"{'collisions':>10}")
+    print(f"{'N':>3} {'policy':>7} {'team return':>12} {'success':>8} {'steps to goal':>14} {'collisions':>10}")
     for n in agent_counts:
         for name, s in baselines(n, episodes=episodes).items():
             steps = "-" if s["steps_to_goal_mean"] is None else f"{s['steps_to_goal_mean']:.1f}"
-            print(f"{n:>3} {name:>7} {s['team_return']:>12.2f} {s['team_return'] / n:>10.2f} "
-                  f"{s['success_rate']:>8.2f} {steps:>14} {s['collisions']:>10.2f}")
+            print(f"{n:>3} {name:>7} {s['team_return']:>12.2f} {s['success_rate']:>8.2f} {steps:>14} "
+                  f"{s['collisions']:>10.2f}")
 
 
 def _main():
