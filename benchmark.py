@@ -3,6 +3,7 @@
 Each run is one of the scripts, called with its normal command line, in a subprocess of its own:
 
     python benchmark.py                                # every Table 1 row, seeds 1 2 3, on 3 UAVs
+    python benchmark.py --results RESULTS.md           # the same, and the report of RESULTS.md with its plots
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
     python benchmark.py --quick                        # a tiny sweep: the whole pipeline in a couple of minutes
     python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
@@ -14,10 +15,14 @@ reported with its log and the others go on. Plots and the table are made from wh
 import argparse
 import concurrent.futures
 import csv
+import datetime
 import glob
+import importlib.metadata
 import json
 import os
+import platform
 import shlex
+import shutil
 import subprocess
 import sys
 
@@ -39,11 +44,25 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
 QUICK = ["--total-episodes", "64", "--learning-starts", "256", "--batch-size", "64", "--buffer-size", "2000",
          "--update-every", "50", "--eval-episodes", "4", "--eval-max-steps", "20"]
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""
+PAPER_TABLE_1 = {  # Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
+    "MADDPG": ("-0.775", "400 / 1000+ / 1000+", "0.225"),
+    "RMADDPG": ("3.318", "300 / 600 / 900", "2.236"),
+    "Graph": ("-2.186", "500 / 1000+ / 1000+", "14.082"),
+    "GT on critic": ("-2.271", "170 / 300 / 650", "13.794"),
+    "GT on actor": ("-1.543", "120 / 250 / 500", "14.463"),
+    "GT on critic and actor": ("6.629", "15 / 25 / 55", "14.557"),
+}
+READING_MARK = "<!-- Below this line the file is written by hand; benchmark.py --results keeps it. -->"
 FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
     "curves_rnn_graph_gt.png": ["RMADDPG", "Graph", "GT on critic and actor"],
     "curves_gt_placement.png": ["GT on actor", "GT on critic", "GT on critic and actor"],
     "curves_maddpg_rmaddpg_gt.png": ["MADDPG", "RMADDPG", "GT on critic and actor"],
 }
+
+
+def evaluation_budget(args):
+    """(episodes, steps) of the scripts' evaluation: theirs by default, the quick budget's with --quick."""
+    return (4, 20) if args.quick else (100, 100)
 
 
 def slug(variant):
@@ -71,6 +90,8 @@ def finished(folder):
 
 def run(args, variant, num_agents, seed):
     folder = run_folder(args, variant, num_agents, seed)
+    if finished(folder):  # finished since the sweep began, by another sweep on the same folder
+        return variant, num_agents, seed, 0
     os.makedirs(folder, exist_ok=True)
     with open(os.path.join(folder, "log.txt"), "w") as log:
         code = subprocess.run(command(args, variant, num_agents, seed), cwd=ROOT, stdout=log, stderr=log).returncode
@@ -142,7 +163,7 @@ def table(args, variants, seeds):
                   mean_std([float(row["wall_time"]) for _, row in at_three], 0),
                   mean_std([float(row["sps"]) for _, row in at_three], 0)]
         lines.append("| " + " | ".join(cells) + " |")
-    episodes, max_steps = (4, 20) if args.quick else (100, 100)
+    episodes, max_steps = evaluation_budget(args)
     for name in ("oracle", "random"):
         base = {n: env_wargame.baselines(n, episodes=episodes, max_steps=max_steps)[name] for n in (3, 6, 9)}
         returns = " / ".join(f"{r:.1f}" for r in base[3]["return_per_agent"])
@@ -150,6 +171,146 @@ def table(args, variants, seeds):
         score = 1.0 if name == "oracle" else 0.0  # the two ends of the normalised scale
         lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | - | - | - |")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- the paper's claims
+CLAIMS = [  # (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse)
+    ("GT on critic and actor earns the most reward per agent", "reward", "GT on critic and actor",
+     ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
+    ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"]),
+    ("MADDPG earns more than the graph convolution alone", "reward", "MADDPG", ["Graph"]),
+    ("GT on actor earns more than GT on critic", "reward", "GT on actor", ["GT on critic"]),
+    ("GT on critic and actor reaches the goal in the fewest steps, N = 3", "steps at 3", "GT on critic and actor",
+     ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
+    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 6", "steps at 6",
+     "GT on critic and actor", ["MADDPG", "RMADDPG"]),
+    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9", "steps at 9",
+     "GT on critic and actor", ["MADDPG", "RMADDPG"]),
+    ("MADDPG takes the least time per decision", "decision ms", "MADDPG",
+     ["RMADDPG", "Graph", "GT on critic", "GT on actor", "GT on critic and actor"]),
+]
+METRICS = {  # what a claim compares: its label in the report, and whether higher is better
+    "reward": ("return per agent", True),
+    "steps at 3": ("steps to goal, a failed episode counted as the horizon", False),
+    "steps at 6": ("steps to goal at N = 6, a failed episode counted as the horizon", False),
+    "steps at 9": ("steps to goal at N = 9, a failed episode counted as the horizon", False),
+    "decision ms": ("decision ms", False),
+}
+
+
+def metric_values(args, variant, seeds, metric):
+    """One value per finished seed, and " (zero-shot)" where N = 6 or 9 comes from the networks trained on 3."""
+    horizon = evaluation_budget(args)[1]
+
+    def steps(e):  # a failed episode counts as the whole horizon, as the paper's "1000+"
+        return e["success_rate"] * (e["steps_to_goal_mean"] or 0.0) + (1 - e["success_rate"]) * horizon
+
+    at_three = [e for e, _ in load_runs(args, variant, 3, seeds)]
+    if metric in ("steps at 6", "steps at 9"):
+        n = metric[-1]
+        trained = [steps(e) for e, _ in load_runs(args, variant, int(n), seeds)]
+        if trained:
+            return trained, ""
+        return [steps(e["by_num_agents"][n]) for e in at_three if n in e.get("by_num_agents", {})], " (zero-shot)"
+    values = {"reward": lambda e: float(np.mean(e["return_per_agent"])), "steps at 3": steps,
+              "decision ms": lambda e: e["decision_ms"]}[metric]
+    return [values(e) for e in at_three], ""
+
+
+def verdict(better, others, higher_is_better):
+    """Whether the values (one per seed) of the row said to be better beat every other row's, on the means, and
+    whether each gap is wider than the sum of the two std (else "within the seeds' spread")."""
+    sign = 1 if higher_is_better else -1
+    gaps = [(sign * (np.mean(better) - np.mean(o)), np.std(better) + np.std(o)) for o in others]
+    holds = all(gap > 0 for gap, _ in gaps)
+    clear = all(gap > width for gap, width in gaps) if holds else any(-gap > width for gap, width in gaps)
+    return ("holds" if holds else "does not hold") + ("" if clear else ", within the seeds' spread")
+
+
+def check_claims(args, seeds):
+    """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its verdict."""
+    lines = ["| the paper's claim | here: mean ± std over seeds | verdict |", "|---|---|---|"]
+    for claim, metric, better, worse in CLAIMS:
+        measured = {row: metric_values(args, row, seeds, metric) for row in [better, *worse]}
+        measured = {row: (values, note) for row, (values, note) in measured.items() if values}
+        label, higher_is_better = METRICS[metric]
+        evidence = f"{label}: " + "; ".join(f"{row} {mean_std(values, 3 if metric == 'decision ms' else 1)}{note}"
+                                            for row, (values, note) in measured.items())
+        if better in measured and len(measured) > 1:
+            others = [values for row, (values, _) in measured.items() if row != better]
+            result = verdict(measured[better][0], others, higher_is_better)
+        else:
+            result = "not measured"
+        lines.append(f"| {claim} | {evidence if measured else '-'} | {result} |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- RESULTS.md
+def machine():
+    """The CPU, its cores and the versions that made the numbers."""
+    cpu = platform.processor() or platform.machine()
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    versions = ", ".join(f"{p} {importlib.metadata.version(p)}" for p in ("torch", "numpy", "pymunk"))
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {versions}"
+
+
+def write_results(args, plan, text, argv):
+    """The report: how it was made, this world's Table 1, the paper's, its claims checked, the curves."""
+    folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results")
+    os.makedirs(folder, exist_ok=True)
+    plots = [name for name in FIGURES if os.path.exists(os.path.join(args.output_dir, name))]
+    for name in plots:
+        shutil.copy(os.path.join(args.output_dir, name), os.path.join(folder, name))
+    done = [finished(run_folder(args, *p)) for p in plan]
+    times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
+    when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M") for t in times]
+    episodes, steps = evaluation_budget(args)
+    paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |" for row, (reward, steps, ms) in PAPER_TABLE_1.items())
+    kept = "## Reading\n\nNot written yet for this sweep.\n"
+    if os.path.exists(args.results):
+        with open(args.results) as f:
+            kept = f.read().partition(READING_MARK + "\n")[2] or kept
+    report = f"""# Results: the paper's Table 1 and Figures 4-5 on this world
+
+Written by `python benchmark.py {shlex.join(argv)}` from {len(times)} of {len(plan)} planned runs
+{f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, each run on one thread.
+
+Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {steps} steps on `EVAL_SEED`,
+never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the three "return per
+agent" figures are the same team return. Steps to goal are over the episodes that covered every target, followed
+by the fraction of episodes that did; a graph network's N = 6 and 9 cells are zero-shot from its runs on 3 UAVs
+where no run was trained on that N. The score is `(R - R_random) / (R_oracle - R_random)` at N = 3.
+
+## Table 1 on this world
+
+{text}
+
+## Table 1 of the paper (Wei et al. 2023, their closed simulator)
+
+Average reward per agent, average steps to reach the goal at 3 / 6 / 9 agents, decision time per step in ms.
+Their world and reward scale differ from this one, so only orderings compare.
+
+| row | reward per agent | steps to goal, N = 3 / 6 / 9 | decision ms |
+|---|---|---|---|
+{paper}
+
+## The paper's claims, checked on this world
+
+Computed from the runs above. Steps here count a failed episode as the whole horizon of {steps} steps, as the paper's
+"1000+" does. "Within the seeds' spread": the gap between the means is smaller than the sum of their std.
+
+{check_claims(args, args.seeds)}
+
+## Curves (Figures 4-5 of the paper): team return of the training episodes, mean ± std over seeds, N = 3
+
+{chr(10).join(f"![{name}](results/{name})" for name in plots)}
+
+{READING_MARK}
+{kept}"""
+    with open(args.results, "w") as f:
+        f.write(report)
 
 
 # ---------------------------------------------------------------------- the curves
@@ -195,15 +356,20 @@ def main(argv=None):
     parser.add_argument("--output-dir", default="benchmark", help="runs, plots and the table go here")
     parser.add_argument("--quick", action="store_true", help="a tiny budget per run: the pipeline, not results")
     parser.add_argument("--print-commands", action="store_true", help="print one command line per run and stop")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: curves, table and report from the runs finished so far (or on a cluster)")
+    parser.add_argument("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
+    argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     if args.workers < 1 or min(args.num_agents) < 1:
         parser.error("--workers and --num-agents must be positive")
-    plan = [(v, n, s) for v in args.variants for n in args.num_agents for s in args.seeds]
+    # seed by seed, so that a sweep stopped half way has every row at its first seeds
+    plan = [(v, n, s) for s in args.seeds for n in args.num_agents for v in args.variants]
     if args.print_commands:
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))
         return 0
-    failed = sweep(args, plan)
+    failed = [] if args.report_only else sweep(args, plan)
     for name, variants in FIGURES.items():
         plot_curves(args, args.seeds, os.path.join(args.output_dir, name), [v for v in variants if v in args.variants])
     text = table(args, args.variants, args.seeds)
@@ -211,6 +377,9 @@ def main(argv=None):
         f.write(text + "\n")
     print(text)
     print(f"table and curves written to {args.output_dir}")
+    if args.results:
+        write_results(args, plan, text, argv)
+        print(f"report written to {args.results}")
     return 1 if failed else 0
 
 

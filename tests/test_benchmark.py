@@ -1,4 +1,5 @@
-"""benchmark.py: the quick sweep end to end, resuming, printed commands, and a failed run that spares the rest."""
+"""benchmark.py: the quick sweep end to end, resuming, printed commands, a failed run that spares the rest, and
+the report with the paper's claims checked."""
 
 import contextlib
 import io
@@ -27,7 +28,7 @@ def sweep(out, *flags, variants=ROWS):
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("benchmark")
-    return out, *sweep(out)
+    return out, *sweep(out, "--results", str(out / "RESULTS.md"))
 
 
 def test_quick_sweep_writes_runs_curves_and_table(quick):
@@ -67,3 +68,38 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     assert "failed: Broken, N = 3, seed 1: exit code 2" in printed
     assert benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
     assert "unrecognized arguments: --no-such-flag" in (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
+
+
+def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
+    out, _, _ = quick
+    report = (out / "RESULTS.md").read_text()
+    assert "from 2 of 2 planned runs" in report and "torch 2.13.0" in report
+    assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in report  # the paper's own row
+    claim = next(line for line in report.splitlines() if line.startswith("| GT on critic and actor earns the most"))
+    assert "MADDPG" in claim and claim.rstrip(" |").endswith(("holds", "hold", "spread"))
+    assert "| GT on actor earns more than GT on critic | - | not measured |" in report  # neither ran
+    assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report  # one of two ran
+    for name in benchmark["FIGURES"]:
+        assert f"](results/{name})" in report and (out / "results" / name).is_file()
+
+
+def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quick, tmp_path):
+    out, _, _ = quick
+    report = tmp_path / "RESULTS.md"
+    report.write_text(f"old numbers\n{benchmark['READING_MARK']}\n## Reading\n\nWritten by hand.\n")
+    code, _ = sweep(out, "--report-only", "--results", str(report), variants=["MADDPG", "RMADDPG"])
+    text = report.read_text()
+    assert code == 0 and "old numbers" not in text and text.endswith("## Reading\n\nWritten by hand.\n")
+    assert "from 1 of 2 planned runs" in text and not (out / "runs" / "rmaddpg__n3__s1").exists()
+
+
+@pytest.mark.parametrize("better, others, higher_is_better, expected", [
+    ([3.0, 3.2], [[1.0, 1.2]], True, "holds"),
+    ([1.0, 3.0], [[1.5, 1.7]], True, "holds, within the seeds' spread"),
+    ([1.0, 1.2], [[3.0, 3.2], [0.0, 0.1]], True, "does not hold"),
+    ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
+    ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
+    ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
+])
+def test_a_claims_verdict_reads_the_means_and_the_spread(better, others, higher_is_better, expected):
+    assert benchmark["verdict"](better, others, higher_is_better) == expected
