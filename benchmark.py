@@ -223,6 +223,8 @@ def verdict(better, others, higher_is_better):
     sign = 1 if higher_is_better else -1
     gaps = [(sign * (np.mean(better) - np.mean(o)), np.std(better) + np.std(o)) for o in others]
     holds = all(gap > 0 for gap, _ in gaps)
+    if min(len(better), *map(len, others)) < 2:
+        return ("holds" if holds else "does not hold") + ", on one seed"  # no spread to weigh the gap against
     clear = all(gap > width for gap, width in gaps) if holds else any(-gap > width for gap, width in gaps)
     return ("holds" if holds else "does not hold") + ("" if clear else ", within the seeds' spread")
 
@@ -266,7 +268,7 @@ def write_results(args, plan, text, argv):
     done = [finished(run_folder(args, *p)) for p in plan]
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M") for t in times]
-    episodes, steps = evaluation_budget(args)
+    episodes, horizon = evaluation_budget(args)
     paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |" for row, (reward, steps, ms) in PAPER_TABLE_1.items())
     kept = "## Reading\n\nNot written yet for this sweep.\n"
     if os.path.exists(args.results):
@@ -277,7 +279,7 @@ def write_results(args, plan, text, argv):
 Written by `python benchmark.py {shlex.join(argv)}` from {len(times)} of {len(plan)} planned runs
 {f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, each run on one thread.
 
-Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {steps} steps on `EVAL_SEED`,
+Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon} steps on `EVAL_SEED`,
 never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the three "return per
 agent" figures are the same team return. Steps to goal are over the episodes that covered every target, followed
 by the fraction of episodes that did; a graph network's N = 6 and 9 cells are zero-shot from its runs on 3 UAVs
@@ -298,7 +300,7 @@ Their world and reward scale differ from this one, so only orderings compare.
 
 ## The paper's claims, checked on this world
 
-Computed from the runs above. Steps here count a failed episode as the whole horizon of {steps} steps, as the paper's
+Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon} steps, as the paper's
 "1000+" does. "Within the seeds' spread": the gap between the means is smaller than the sum of their std.
 
 {check_claims(args, args.seeds)}

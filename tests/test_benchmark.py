@@ -76,7 +76,7 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert "from 2 of 2 planned runs" in report and "torch 2.13.0" in report
     assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in report  # the paper's own row
     claim = next(line for line in report.splitlines() if line.startswith("| GT on critic and actor earns the most"))
-    assert "MADDPG" in claim and claim.rstrip(" |").endswith(("holds", "hold", "spread"))
+    assert "MADDPG" in claim and claim.rstrip(" |").endswith(("hold, on one seed", "holds, on one seed"))
     assert "| GT on actor earns more than GT on critic | - | not measured |" in report  # neither ran
     assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report  # one of two ran
     for name in benchmark["FIGURES"]:
@@ -100,6 +100,7 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
     ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
     ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
+    ([2.3], [[2.0, 2.2]], True, "holds, on one seed"),
 ])
 def test_a_claims_verdict_reads_the_means_and_the_spread(better, others, higher_is_better, expected):
     assert benchmark["verdict"](better, others, higher_is_better) == expected
