@@ -135,17 +135,18 @@ def load_runs(args, variant, num_agents, seeds):
     return runs
 
 
-def steps_cell(evaluations):
-    """Mean ± std over seeds of the steps to reach the goal, with the success fraction."""
+def steps_cell(evaluations, score=False):
+    """Mean ± std over seeds of the steps to reach the goal, with the success fraction (and the normalised score)."""
     if not evaluations:
         return "-"
     steps = mean_std([e["steps_to_goal_mean"] for e in evaluations], 1)
-    return f"{steps} ({np.mean([e['success_rate'] for e in evaluations]):.2f})"
+    cell = f"{steps} ({np.mean([e['success_rate'] for e in evaluations]):.2f})"
+    return cell + f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}" if score else cell
 
 
 def table(args, variants, seeds):
-    head = ("| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal, N = 3 | N = 6 | N = 9 | score (N = 3) "
-            "| decision ms | training s | env-steps/s |")
+    head = ("| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | N = 6, and score | "
+            "N = 9, and score | score (N = 3) | decision ms | training s | env-steps/s |")
     lines = [head, "|" + "---|" * 9]
     for variant in variants:
         at_three = load_runs(args, variant, 3, seeds)
@@ -154,10 +155,11 @@ def table(args, variants, seeds):
             if evaluations else "-"
         cells = [variant, returns, steps_cell(evaluations)]
         for n in (6, 9):
-            trained = steps_cell([e for e, _ in load_runs(args, variant, n, seeds)])
-            zero_shot = steps_cell([e["by_num_agents"][str(n)] for e in evaluations
-                                    if str(n) in e.get("by_num_agents", {})])
-            cells.append(f"{trained} trained, {zero_shot} zero-shot" if zero_shot != "-" else trained)
+            trained = [e for e, _ in load_runs(args, variant, n, seeds)]
+            zero_shot = [e["by_num_agents"][str(n)] for e in evaluations if str(n) in e.get("by_num_agents", {})]
+            parts = [steps_cell(trained, score=True)] if trained else []
+            parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
+            cells.append("; ".join(parts) or "-")
         cells += [mean_std([e["normalized_score"] for e in evaluations], 3),
                   mean_std([e["decision_ms"] for e in evaluations], 3),
                   mean_std([float(row["wall_time"]) for _, row in at_three], 0),
@@ -179,6 +181,8 @@ CLAIMS = [  # (claim of the paper's Table 1, metric, the row it says does better
      ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
     ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"]),
     ("MADDPG earns more than the graph convolution alone", "reward", "MADDPG", ["Graph"]),
+    ("GT on critic and actor earns more than on either alone", "reward", "GT on critic and actor",
+     ["GT on actor", "GT on critic"]),
     ("GT on actor earns more than GT on critic", "reward", "GT on actor", ["GT on critic"]),
     ("GT on critic and actor reaches the goal in the fewest steps, N = 3", "steps at 3", "GT on critic and actor",
      ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
@@ -279,11 +283,11 @@ def write_results(args, plan, text, argv):
 Written by `python benchmark.py {shlex.join(argv)}` from {len(times)} of {len(plan)} planned runs
 {f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, each run on one thread.
 
-Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon} steps on `EVAL_SEED`,
-never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the three "return per
-agent" figures are the same team return. Steps to goal are over the episodes that covered every target, followed
-by the fraction of episodes that did; a graph network's N = 6 and 9 cells are zero-shot from its runs on 3 UAVs
-where no run was trained on that N. The score is `(R - R_random) / (R_oracle - R_random)` at N = 3.
+Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon} steps on
+`EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the
+three "return per agent" figures are the same team return. Steps to goal are over the episodes that covered every
+target, followed by the fraction of episodes that did. At N = 6 and 9, "zero-shot" marks a graph network trained on
+3 UAVs and run on more. The score is `(R - R_random) / (R_oracle - R_random)` against the baselines at that N.
 
 ## Table 1 on this world
 
