@@ -135,6 +135,14 @@ def load_runs(args, variant, num_agents, seeds):
     return runs
 
 
+def evaluations_at(args, variant, num_agents, seeds):
+    """Evaluations at N: of the runs trained on N, and zero-shot of the runs trained on 3 (the graph rows)."""
+    trained = [e for e, _ in load_runs(args, variant, num_agents, seeds)]
+    zero_shot = [e["by_num_agents"][str(num_agents)] for e, _ in load_runs(args, variant, 3, seeds)
+                 if str(num_agents) in e.get("by_num_agents", {})]
+    return trained, zero_shot
+
+
 def steps_cell(evaluations, score=False):
     """Mean ± std over seeds of the steps to reach the goal, with the success fraction (and the normalised score)."""
     if not evaluations:
@@ -155,8 +163,7 @@ def table(args, variants, seeds):
             if evaluations else "-"
         cells = [variant, returns, steps_cell(evaluations)]
         for n in (6, 9):
-            trained = [e for e, _ in load_runs(args, variant, n, seeds)]
-            zero_shot = [e["by_num_agents"][str(n)] for e in evaluations if str(n) in e.get("by_num_agents", {})]
+            trained, zero_shot = evaluations_at(args, variant, n, seeds)
             parts = [steps_cell(trained, score=True)] if trained else []
             parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
             cells.append("; ".join(parts) or "-")
@@ -209,16 +216,12 @@ def metric_values(args, variant, seeds, metric):
     def steps(e):  # a failed episode counts as the whole horizon, as the paper's "1000+"
         return e["success_rate"] * (e["steps_to_goal_mean"] or 0.0) + (1 - e["success_rate"]) * horizon
 
-    at_three = [e for e, _ in load_runs(args, variant, 3, seeds)]
     if metric in ("steps at 6", "steps at 9"):
-        n = metric[-1]
-        trained = [steps(e) for e, _ in load_runs(args, variant, int(n), seeds)]
-        if trained:
-            return trained, ""
-        return [steps(e["by_num_agents"][n]) for e in at_three if n in e.get("by_num_agents", {})], " (zero-shot)"
+        trained, zero_shot = evaluations_at(args, variant, int(metric[-1]), seeds)
+        return ([steps(e) for e in trained], "") if trained else ([steps(e) for e in zero_shot], " (zero-shot)")
     values = {"reward": lambda e: float(np.mean(e["return_per_agent"])), "steps at 3": steps,
               "decision ms": lambda e: e["decision_ms"]}[metric]
-    return [values(e) for e in at_three], ""
+    return [values(e) for e, _ in load_runs(args, variant, 3, seeds)], ""
 
 
 def verdict(better, others, higher_is_better):
