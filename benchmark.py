@@ -13,6 +13,7 @@ reported with its log and the others go on. Plots and the table are made from wh
 """
 
 import argparse
+import ast
 import concurrent.futures
 import csv
 import datetime
@@ -73,10 +74,20 @@ def run_folder(args, variant, num_agents, seed):
     return os.path.join(args.output_dir, "runs", f"{slug(variant)}__n{num_agents}__s{seed}")
 
 
+def default_episodes(script):
+    """The script's own default of Args.total_episodes, read from its source (sized for 3 UAVs)."""
+    with open(os.path.join(ROOT, f"{script}.py")) as f:
+        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    return next(ast.literal_eval(a.value) for a in body
+                if isinstance(a, ast.AnnAssign) and a.target.id == "total_episodes")
+
+
 def command(args, variant, num_agents, seed, python=sys.executable):
     script, flags = VARIANTS[variant]
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
+        # 3 / N of the episodes: a step of N UAVs costs about N / 3 times one of 3, so a run takes about as long
+        flags = [*flags, "--total-episodes", str(default_episodes(script) * 3 // num_agents)]
     return [python, f"{script}.py", *flags, "--num-agents", str(num_agents), "--seed", str(seed),
             "--exp-name", slug(variant), "--output-dir", run_folder(args, variant, num_agents, seed),
             *(QUICK if args.quick else [])]
@@ -372,8 +383,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.workers < 1 or min(args.num_agents) < 1:
         parser.error("--workers and --num-agents must be positive")
-    # seed by seed, so that a sweep stopped half way has every row at its first seeds
-    plan = [(v, n, s) for s in args.seeds for n in args.num_agents for v in args.variants]
+    # 3 UAVs first, then seed by seed, so that a sweep stopped half way has every row at its first seeds
+    plan = [(v, n, s) for n in args.num_agents if n == 3 for s in args.seeds for v in args.variants]
+    plan += [(v, n, s) for s in args.seeds for v in args.variants for n in args.num_agents if n != 3]
     if args.print_commands:
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))

@@ -61,6 +61,18 @@ def test_printed_commands_run(tmp_path):
     assert done.returncode == 0 and benchmark["finished"](str(tmp_path / "runs" / "graph__n3__s1"))
 
 
+def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes(tmp_path):
+    code, printed = sweep(tmp_path, "--print-commands", "--num-agents", "9", "3", "--seeds", "1", "2",
+                          variants=["Graph"])
+    runs = [shlex.split(line) for line in printed.strip().splitlines()]
+    assert code == 0 and [argv[argv.index("--num-agents") + 1] for argv in runs] == ["3", "3", "9", "9"]
+    trained_on_3, trained_on_9 = runs[0][:runs[0].index("--num-agents")], runs[2][:runs[2].index("--num-agents")]
+    script_default = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg")["Args"]().total_episodes
+    assert "--eval-num-agents" in trained_on_3 and "--eval-num-agents" not in trained_on_9  # no zero-shot from 9
+    assert trained_on_9[-2:] == ["--total-episodes", str(script_default // 3)]
+    assert "--total-episodes" not in trained_on_3  # the script's own default
+
+
 def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     monkeypatch.setitem(benchmark["VARIANTS"], "Broken", ("maddpg", ["--no-such-flag"]))
     code, printed = sweep(tmp_path, variants=["Broken", "MADDPG"])
