@@ -256,11 +256,14 @@ def check_claims(args, seeds):
         label, higher_is_better = METRICS[metric]
         evidence = f"{label}: " + "; ".join(f"{row} {mean_std(values, 3 if metric == 'decision ms' else 1)}{note}"
                                             for row, (values, note) in measured.items())
-        if better in measured and len(measured) > 1:
+        horizon = evaluation_budget(args)[1]
+        if better not in measured or len(measured) < 2:
+            result = "not measured"
+        elif metric.startswith("steps") and all(v == horizon for values, _ in measured.values() for v in values):
+            result = "not decided: no episode of any row reached the goal"  # a tie at the horizon says nothing
+        else:
             others = [values for row, (values, _) in measured.items() if row != better]
             result = verdict(measured[better][0], others, higher_is_better)
-        else:
-            result = "not measured"
         lines.append(f"| {claim} | {evidence if measured else '-'} | {result} |")
     return "\n".join(lines)
 
@@ -319,7 +322,8 @@ Their world and reward scale differ from this one, so only orderings compare.
 ## The paper's claims, checked on this world
 
 Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon} steps, as the paper's
-"1000+" does. "Within the seeds' spread": the gap between the means is smaller than the sum of their std.
+"1000+" does, so rows that all fail tie at the horizon ("not decided"). "Within the seeds' spread": the gap
+between the means is smaller than the sum of their std.
 
 {check_claims(args, args.seeds)}
 

@@ -91,6 +91,8 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert "MADDPG" in claim and claim.rstrip(" |").endswith(("hold, on one seed", "holds, on one seed"))
     assert "| GT on actor earns more than GT on critic | - | not measured |" in report  # neither ran
     assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report  # one of two ran
+    fewest_steps = next(line for line in report.splitlines() if "fewest steps, N = 3" in line)
+    assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")  # 20 quick steps: a tie
     for name in benchmark["FIGURES"]:
         assert f"](results/{name})" in report and (out / "results" / name).is_file()
 
