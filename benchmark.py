@@ -86,7 +86,7 @@ def command(args, variant, num_agents, seed, python=sys.executable):
     script, flags = VARIANTS[variant]
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
-        # 3 / N of the episodes: a step of N UAVs costs about N / 3 times one of 3, so a run takes about as long
+        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is not much longer
         flags = [*flags, "--total-episodes", str(default_episodes(script) * 3 // num_agents)]
     return [python, f"{script}.py", *flags, "--num-agents", str(num_agents), "--seed", str(seed),
             "--exp-name", slug(variant), "--output-dir", run_folder(args, variant, num_agents, seed),
