@@ -111,7 +111,8 @@ def run(args, variant, num_agents, seed):
 
 def sweep(args, plan):
     todo = [p for p in plan if finished(run_folder(args, *p)) is None]
-    print(f"{len(plan)} runs: {len(plan) - len(todo)} finished before, {len(todo)} to run on {args.workers} workers")
+    workers = f"{args.workers} worker" + "s" * (args.workers > 1)
+    print(f"{len(plan)} runs: {len(plan) - len(todo)} finished before, {len(todo)} to run on {workers}")
     failed = []
     with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(run, args, *p) for p in todo]
