@@ -308,14 +308,13 @@ class Critic(nn.Module):
         nodes = torch.cat([per_row(obs), actions.reshape(-1, n, actions.shape[-1])], dim=-1)  # [batch (x N), N, F]
         graph = make_graph((torch.eye(n, device=obs.device) == 0).expand(len(nodes), n, n), per_row(pos), obs.device)
         features = torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))  # [batch (x N), N, hidden]
-        features = self.rnn(features, per_row(h))  # the next state of the critic's GRU, Eq. (5)
-        q = self.head(features).reshape(batch, -1, n)
-        return q.diagonal(dim1=1, dim2=2) if rows else q[:, 0], features.reshape(batch, -1, n, h.shape[-1])[:, 0]
+        state = self.rnn(features, per_row(h))  # the next state of the critic's GRU, Eq. (5)
+        q = self.head(features + state).reshape(batch, -1, n)  # skip the GRU: its state in (-1, 1) would saturate
+        return q.diagonal(dim1=1, dim2=2) if rows else q[:, 0], state.reshape(batch, -1, n, h.shape[-1])[:, 0]
 
 
 def make_policy(actor, device):
     """The noise-free policy that evaluation runs: act_fn(obs, info) -> actions [E, N, 3]."""
-
     memory = {}  # the actor's state, zero at the first step of each rollout (a fresh act_fn per rollout)
 
     def act_fn(obs, info):

@@ -80,6 +80,20 @@ def test_no_rnn_ignores_the_state():
     assert torch.equal(actor(obs, graph, torch.zeros(3, 3, HIDDEN))[0], actor(obs, graph, torch.randn(3, 3, HIDDEN))[0])
 
 
+def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
+    """A GRU state is tanh-bounded: with Q of order -36 here it saturates, and Q would stop reading the actions."""
+    torch.manual_seed(0)
+    critic = gt["Critic"](*SIZES)
+    with torch.no_grad():  # gates z -> 0 and candidate n -> 1: the next state is 1 whatever the input
+        critic.rnn.bias_ih[HIDDEN:2 * HIDDEN] = -50.0
+        critic.rnn.bias_ih[2 * HIDDEN:] = 50.0
+    obs, _, pos = random_world(4, 3)
+    actions = torch.rand(4, 3, ACT, requires_grad=True)
+    q, state = critic(obs, actions, torch.as_tensor(pos), torch.zeros(4, 3, HIDDEN))
+    q.sum().backward()
+    assert torch.allclose(state, torch.ones_like(state)) and actions.grad.abs().sum() > 1e-2
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     out = tmp_path_factory.mktemp("gt")
