@@ -80,7 +80,7 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01, at which an attention critic oscillated in a trial here)"""
+    """critic learning rate (the paper: 0.01, at which an attention critic oscillated or stalled in two trials here)"""
     hidden_dim: int = 16
     """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
     graph_taps: int = 3
@@ -131,7 +131,7 @@ def parse_args(argv=None):
     docs = field_docs()
     for field in dataclasses.fields(Args):
         flag, kind = "--" + field.name.replace("_", "-"), field.type
-        help_text = f"{docs.get(field.name, '')} (default: {field.default})"
+        help_text = f"{docs.get(field.name, '')} (default: {field.default})".replace("%", "%%")  # argparse formats help
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text)
         elif kind == tuple[int, ...]:

@@ -126,7 +126,7 @@ def parse_args(argv=None):
     docs = field_docs()
     for field in dataclasses.fields(Args):
         flag, kind = "--" + field.name.replace("_", "-"), field.type
-        help_text = f"{docs.get(field.name, '')} (default: {field.default})"
+        help_text = f"{docs.get(field.name, '')} (default: {field.default})".replace("%", "%%")  # argparse formats help
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text)
         elif kind == tuple[int, ...]:

@@ -3,6 +3,7 @@
 import csv
 import os
 import re
+import runpy
 import signal
 import subprocess
 import sys
@@ -37,6 +38,15 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
     assert EVAL_KEYS <= set(evaluation)
     assert evaluation["episodes"] == 4 and len(evaluation["return_per_agent"]) == 3
     assert evaluation["decision_ms"] > 0
+
+
+def test_help_lists_every_field_with_its_docstring(algorithm):
+    docs = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["field_docs"]()
+    done = run_subprocess(algorithm, "--help", timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]  # a literal % in a docstring once broke argparse here
+    text = "".join(done.stdout.split())  # argparse rewraps the lines
+    for name, doc in docs.items():
+        assert f"--{name.replace('_', '-')}" in text and "".join(doc.split()) in text, name
 
 
 def test_checkpoint_holds_state_dicts_and_args(algorithm, trained_run):
