@@ -251,13 +251,13 @@ def verdict(better, others, higher_is_better):
 def check_claims(args, seeds):
     """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its verdict."""
     lines = ["| the paper's claim | here: mean ± std over seeds | verdict |", "|---|---|---|"]
+    horizon = evaluation_budget(args)[1]
     for claim, metric, better, worse in CLAIMS:
         measured = {row: metric_values(args, row, seeds, metric) for row in [better, *worse]}
         measured = {row: (values, note) for row, (values, note) in measured.items() if values}
         label, higher_is_better = METRICS[metric]
         evidence = f"{label}: " + "; ".join(f"{row} {mean_std(values, 3 if metric == 'decision ms' else 1)}{note}"
                                             for row, (values, note) in measured.items())
-        horizon = evaluation_budget(args)[1]
         if better not in measured or len(measured) < 2:
             result = "not measured"
         elif metric.startswith("steps") and all(v == horizon for values, _ in measured.values() for v in values):
