@@ -9,7 +9,8 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
 
 A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run that fails is
-reported with its log and the others go on. Plots and the table are made from whatever runs have finished.
+reported with its log and the others go on. A run in progress in another sweep on this machine is left to it.
+Plots and the table are made from whatever runs have finished.
 """
 
 import argparse
@@ -53,6 +54,8 @@ PAPER_TABLE_1 = {  # Wei et al. 2023, Table 1, on their closed simulator: reward
     "GT on actor": ("-1.543", "120 / 250 / 500", "14.463"),
     "GT on critic and actor": ("6.629", "15 / 25 / 55", "14.557"),
 }
+RUNNING = "running.pid"
+"""a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
 READING_MARK = "<!-- Below this line the file is written by hand; benchmark.py --results keeps it. -->"
 FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
     "curves_rnn_graph_gt.png": ["RMADDPG", "Graph", "GT on critic and actor"],
@@ -99,26 +102,52 @@ def finished(folder):
     return os.path.dirname(done[-1]) if done else None
 
 
+def running_elsewhere(folder):
+    """True while the run in this folder is alive in another sweep: its marker names a live PID on this machine.
+
+    A marker written on another machine counts as alive, since its PID cannot be checked from here."""
+    try:
+        with open(os.path.join(folder, RUNNING)) as f:
+            host, pid = f.read().split()
+        if host == platform.node():
+            os.kill(int(pid), 0)  # signal 0 checks that the process exists and sends nothing
+    except (OSError, ValueError):  # no marker, an unreadable one, or its process is gone
+        return False
+    return True
+
+
 def run(args, variant, num_agents, seed):
+    """The run's exit code, or None when it finished or started in another sweep since this one began."""
     folder = run_folder(args, variant, num_agents, seed)
-    if finished(folder):  # finished since the sweep began, by another sweep on the same folder
-        return variant, num_agents, seed, 0
+    if finished(folder) or running_elsewhere(folder):
+        return variant, num_agents, seed, None
     os.makedirs(folder, exist_ok=True)
+    marker = os.path.join(folder, RUNNING)
     with open(os.path.join(folder, "log.txt"), "w") as log:
-        code = subprocess.run(command(args, variant, num_agents, seed), cwd=ROOT, stdout=log, stderr=log).returncode
+        process = subprocess.Popen(command(args, variant, num_agents, seed), cwd=ROOT, stdout=log, stderr=log)
+        with open(marker, "w") as f:  # the child's PID: it outlives a sweep that was killed
+            f.write(f"{platform.node()} {process.pid}\n")
+        code = process.wait()
+    os.remove(marker)
     return variant, num_agents, seed, code
 
 
 def sweep(args, plan):
     todo = [p for p in plan if finished(run_folder(args, *p)) is None]
+    elsewhere = [p for p in todo if running_elsewhere(run_folder(args, *p))]
+    todo = [p for p in todo if p not in elsewhere]
     workers = f"{args.workers} worker" + "s" * (args.workers > 1)
-    print(f"{len(plan)} runs: {len(plan) - len(todo)} finished before, {len(todo)} to run on {workers}")
+    running = f"{len(elsewhere)} running in another sweep, " if elsewhere else ""
+    print(f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, {running}{len(todo)} to run "
+          f"on {workers}")
+    for p in elsewhere:
+        print(f"left to the other sweep: {os.path.join(run_folder(args, *p), RUNNING)} (delete it if that sweep is gone)")
     failed = []
     with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(run, args, *p) for p in todo]
         for job in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run", desc="benchmark"):
             variant, num_agents, seed, code = job.result()
-            if code != 0:
+            if code:
                 log = os.path.join(run_folder(args, variant, num_agents, seed), "log.txt")
                 failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, log in {log}")
     for line in failed:

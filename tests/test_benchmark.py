@@ -4,6 +4,7 @@ the report with the paper's claims checked."""
 import contextlib
 import io
 import os
+import platform
 import runpy
 import shlex
 import subprocess
@@ -35,7 +36,8 @@ def test_quick_sweep_writes_runs_curves_and_table(quick):
     out, code, printed = quick
     assert code == 0
     for variant in ROWS:
-        assert benchmark["finished"](str(out / "runs" / f"{benchmark['slug'](variant)}__n3__s1"))
+        folder = out / "runs" / f"{benchmark['slug'](variant)}__n3__s1"
+        assert benchmark["finished"](str(folder)) and not (folder / benchmark["RUNNING"]).exists()
     for name in benchmark["FIGURES"]:
         assert (out / name).is_file()
     table = (out / "table.md").read_text()
@@ -49,6 +51,23 @@ def test_a_second_sweep_skips_finished_runs(quick):
     code, printed = sweep(out)
     assert code == 0 and "2 finished before, 0 to run" in printed
     assert sorted(os.listdir(out / "runs" / "maddpg__n3__s1")) == before
+
+
+def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
+    folder = tmp_path / "runs" / "maddpg__n3__s1"
+    folder.mkdir(parents=True)
+    (folder / benchmark["RUNNING"]).write_text(f"{platform.node()} {os.getpid()}\n")  # this test's process: alive
+    code, printed = sweep(tmp_path, variants=["MADDPG"])
+    assert code == 0 and "0 finished before, 1 running in another sweep, 0 to run" in printed
+    assert sorted(os.listdir(folder)) == [benchmark["RUNNING"]]
+
+
+def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / benchmark["RUNNING"]).write_text(f"{platform.node()} {gone.stdout.strip()}\n")
+    assert not benchmark["running_elsewhere"](str(tmp_path))
+    (tmp_path / benchmark["RUNNING"]).write_text(f"another-machine {gone.stdout.strip()}\n")
+    assert benchmark["running_elsewhere"](str(tmp_path))  # its PID cannot be checked from here
 
 
 def test_printed_commands_run(tmp_path):
