@@ -15,6 +15,7 @@ import dataclasses
 import json
 import os
 import random
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -407,6 +408,8 @@ if __name__ == "__main__":
     critic_loss = actor_loss = torch.tensor(float("nan"))
     start_time, interrupted = time.time(), False
     progress = tqdm(total=args.total_episodes, unit="ep", desc=VARIANT, dynamic_ncols=True)
+    for stop in (signal.SIGINT, signal.SIGTERM):  # `kill`, a scheduler's time limit, and Ctrl-C of a run started
+        signal.signal(stop, signal.default_int_handler)  # with `&` (SIGINT ignored) all save what was learned
     try:
         while episodes_done < args.total_episodes:
             # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)

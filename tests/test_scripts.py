@@ -126,17 +126,18 @@ def test_unreadable_checkpoint_is_refused(algorithm, tmp_path, capsys):
     assert "cannot read checkpoint" in capsys.readouterr().err
 
 
-def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
+def stop_training(algorithm, tmp_path, stop, **popen):
+    """Start a long training, send `stop` once it has logged a few episodes; check that it saved and exited 130."""
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
     process = subprocess.Popen([sys.executable, str(ROOT / f"{algorithm}.py"), *flags], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until training has logged a few episodes and made update rounds
         logs = [os.path.join(tmp_path, run, "progress.csv") for run in os.listdir(tmp_path)]
         if logs and os.path.exists(logs[0]) and len(read_progress(os.path.dirname(logs[0]))) >= 5:
             break
         time.sleep(0.2)
-    process.send_signal(signal.SIGINT)
+    process.send_signal(stop)
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, (stdout[-1000:], stderr[-2000:])
     run_dir = only_run_dir(tmp_path)
@@ -144,3 +145,15 @@ def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
         assert os.path.isfile(os.path.join(run_dir, name)), name
     assert len(read_progress(run_dir)) >= 5
     assert f"saved in {run_dir}" in stdout and "Traceback" not in stderr
+
+
+def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
+    stop_training(algorithm, tmp_path, signal.SIGINT)
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_kill_and_ctrl_c_of_a_background_run_save_too(stop, tmp_path):
+    """`python maddpg.py &` in a script starts it with SIGINT ignored; `kill` and Slurm's time limit send SIGTERM.
+    One script is enough: the block that handles them is the same in all four (tests/test_variants.py)."""
+    ignore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731, what `&` does
+    stop_training("maddpg", tmp_path, stop, preexec_fn=ignore_sigint)
