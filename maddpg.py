@@ -398,94 +398,95 @@ if __name__ == "__main__":
                          "collisions", "detections", "success", "critic_loss", "actor_loss", "sps", "wall_time"])
     global_step, episodes_done, steps_since_update, gradient_steps = 0, 0, 0, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    start_time, interrupted = time.time(), False
+    start_time = time.time()
     progress = tqdm(total=args.total_episodes, unit="ep", desc=VARIANT, dynamic_ncols=True)
-    for stop in (signal.SIGINT, signal.SIGTERM):  # `kill`, a scheduler's time limit, and Ctrl-C of a run started
-        signal.signal(stop, signal.default_int_handler)  # with `&` (SIGINT ignored) all save what was learned
-    try:
-        while episodes_done < args.total_episodes:
-            # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
-            obs, info = env.reset()
-            episode_return, episode_collisions = np.zeros((E, N)), np.zeros(E)
-            episode_detections, episode_success = np.zeros(E), np.zeros(E, dtype=bool)
+    # Ctrl-C, `kill`, a scheduler's time limit, Ctrl-C of a run started with `&` (SIGINT ignored): each only notes
+    # the signal, and training stops after the episode it is in. (A KeyboardInterrupt raised while pymunk frees a
+    # space or runs a collision callback would be swallowed by cffi, and the run would go on.)
+    stop_signals = []
+    previous_handlers = {stop: signal.signal(stop, lambda signum, frame: stop_signals.append(signum))
+                         for stop in (signal.SIGINT, signal.SIGTERM)}
+    while episodes_done < args.total_episodes and not stop_signals:
+        # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
+        obs, info = env.reset()
+        episode_return, episode_collisions = np.zeros((E, N)), np.zeros(E)
+        episode_detections, episode_success = np.zeros(E), np.zeros(E, dtype=bool)
 
-            # ALGO LOGIC: this episode's exploration noise, decaying linearly
-            noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
-                0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-            for step in range(args.max_steps):
-                # ALGO LOGIC: act, with Gaussian exploration noise
+        # ALGO LOGIC: this episode's exploration noise, decaying linearly
+        noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
+            0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
+        for step in range(args.max_steps):
+            # ALGO LOGIC: act, with Gaussian exploration noise
+            with torch.no_grad():
+                actions = actor(torch.as_tensor(obs, device=device))[0]  # [E, N, act_dim]
+            actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
+            actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
+
+            # TRY NOT TO MODIFY: step the world and count the episode
+            next_obs, rewards, terminated, truncated, next_info = env.step(actions)
+            global_step += E
+            episode_return += rewards
+            episode_collisions += next_info["collisions"]
+            episode_detections += next_info["detected"].sum(axis=-1)
+            episode_success |= next_info["success"]
+
+            # ALGO LOGIC: store (o, a, r, o') of every copy; truncation is not termination, so keep bootstrapping
+            transition = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs,
+                          "terminated": terminated}
+            slots = (buffer_pos + np.arange(E)) % args.buffer_size
+            for key, value in transition.items():
+                buffer[key][slots] = value
+            buffer_pos = (buffer_pos + E) % args.buffer_size
+            buffer_filled = min(buffer_filled + E, args.buffer_size)
+            obs, info = next_obs, next_info
+
+            # ALGO LOGIC: one update round every update_every env steps, once learning_starts transitions are in
+            steps_since_update = steps_since_update + E if buffer_filled >= args.learning_starts else 0
+            while steps_since_update >= args.update_every:
+                steps_since_update -= args.update_every
+                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # one index set for all agents
+                b = {key: torch.as_tensor(array[idx], device=device) for key, array in buffer.items()}
+                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act_dim]
+                    next_actions = target_actor(b["next_obs"])[0]  # [batch, N, act_dim]: a'_j = mu'_j(o'_j), all j
+                    next_q = target_critic(b["next_obs"], next_actions)  # [batch, N]
+                    td_target = b["rewards"] + args.gamma * (1.0 - b["terminated"][:, None]) * next_q  # Eq. (7)
+                q = critic(b["obs"], b["actions"])  # [batch, N]: Q_i(x, a_1..a_N) for each agent i
+                critic_loss = F.mse_loss(q, td_target, reduction="none").mean(dim=0).sum()  # Eq. (6), summed over i
+                critic_optimizer.zero_grad()
+                critic_loss.backward()
+                clip_grad_norm_per_agent_(critic, args.max_grad_norm)
+                critic_optimizer.step()
+
+                # Q_i sees agent i's action from its current actor and the other agents' stored actions.
+                new_actions, pre_tanh = actor(b["obs"])  # [batch, N, act_dim]
+                own = torch.eye(N, dtype=torch.bool, device=device).view(1, N, N, 1)
+                joint = torch.where(own, new_actions.unsqueeze(1), b["actions"].unsqueeze(1))  # [batch, N, N, act]
+                actor_loss = -critic(b["obs"], joint).mean(dim=0).sum()  # Eq. (8)-(9): ascend Q_i through a_i
+                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
+                actor_optimizer.zero_grad()
+                actor_loss.backward()
+                clip_grad_norm_per_agent_(actor, args.max_grad_norm)
+                actor_optimizer.step()
+                gradient_steps += 1
+
+                # soft target update, theta' <- tau * theta + (1 - tau) * theta'
                 with torch.no_grad():
-                    actions = actor(torch.as_tensor(obs, device=device))[0]  # [E, N, act_dim]
-                actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
-                actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
+                    for net, target in [(actor, target_actor), (critic, target_critic)]:
+                        for param, target_param in zip(net.parameters(), target.parameters()):
+                            target_param.mul_(1.0 - args.tau).add_(args.tau * param)
 
-                # TRY NOT TO MODIFY: step the world and count the episode
-                next_obs, rewards, terminated, truncated, next_info = env.step(actions)
-                global_step += E
-                episode_return += rewards
-                episode_collisions += next_info["collisions"]
-                episode_detections += next_info["detected"].sum(axis=-1)
-                episode_success |= next_info["success"]
-
-                # ALGO LOGIC: store (o, a, r, o') of every copy; truncation is not termination, so keep bootstrapping
-                transition = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs,
-                              "terminated": terminated}
-                slots = (buffer_pos + np.arange(E)) % args.buffer_size
-                for key, value in transition.items():
-                    buffer[key][slots] = value
-                buffer_pos = (buffer_pos + E) % args.buffer_size
-                buffer_filled = min(buffer_filled + E, args.buffer_size)
-                obs, info = next_obs, next_info
-
-                # ALGO LOGIC: one update round every update_every env steps, once learning_starts transitions are in
-                steps_since_update = steps_since_update + E if buffer_filled >= args.learning_starts else 0
-                while steps_since_update >= args.update_every:
-                    steps_since_update -= args.update_every
-                    idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # one index set for all agents
-                    b = {key: torch.as_tensor(array[idx], device=device) for key, array in buffer.items()}
-                    with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act_dim]
-                        next_actions = target_actor(b["next_obs"])[0]  # [batch, N, act_dim]: a'_j = mu'_j(o'_j), all j
-                        next_q = target_critic(b["next_obs"], next_actions)  # [batch, N]
-                        td_target = b["rewards"] + args.gamma * (1.0 - b["terminated"][:, None]) * next_q  # Eq. (7)
-                    q = critic(b["obs"], b["actions"])  # [batch, N]: Q_i(x, a_1..a_N) for each agent i
-                    critic_loss = F.mse_loss(q, td_target, reduction="none").mean(dim=0).sum()  # Eq. (6), summed over i
-                    critic_optimizer.zero_grad()
-                    critic_loss.backward()
-                    clip_grad_norm_per_agent_(critic, args.max_grad_norm)
-                    critic_optimizer.step()
-
-                    # Q_i sees agent i's action from its current actor and the other agents' stored actions.
-                    new_actions, pre_tanh = actor(b["obs"])  # [batch, N, act_dim]
-                    own = torch.eye(N, dtype=torch.bool, device=device).view(1, N, N, 1)
-                    joint = torch.where(own, new_actions.unsqueeze(1), b["actions"].unsqueeze(1))  # [batch, N, N, act]
-                    actor_loss = -critic(b["obs"], joint).mean(dim=0).sum()  # Eq. (8)-(9): ascend Q_i through a_i
-                    actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
-                    actor_optimizer.zero_grad()
-                    actor_loss.backward()
-                    clip_grad_norm_per_agent_(actor, args.max_grad_norm)
-                    actor_optimizer.step()
-                    gradient_steps += 1
-
-                    # soft target update, theta' <- tau * theta + (1 - tau) * theta'
-                    with torch.no_grad():
-                        for net, target in [(actor, target_actor), (critic, target_critic)]:
-                            for param, target_param in zip(net.parameters(), target.parameters()):
-                                target_param.mul_(1.0 - args.tau).add_(args.tau * param)
-
-            # TRY NOT TO MODIFY: one CSV row and one progress-bar update per episode of all copies
-            episodes_done += E
-            sps = int(global_step / (time.time() - start_time))
-            csv_writer.writerow([episodes_done, global_step, f"{episode_return[:, 0].mean():.4f}",
-                                 *[f"{r:.4f}" for r in episode_return.mean(axis=0)],
-                                 f"{episode_collisions.mean():.4f}", f"{episode_detections.mean():.4f}",
-                                 f"{episode_success.mean():.4f}", f"{critic_loss.item():.6f}",
-                                 f"{actor_loss.item():.6f}", sps, f"{time.time() - start_time:.2f}"])
-            csv_file.flush()
-            progress.update(E)
-            progress.set_postfix(team_return=f"{episode_return[:, 0].mean():.1f}",
-                                 success=f"{episode_success.mean():.2f}", sps=sps, updates=gradient_steps)
-    except KeyboardInterrupt:
-        interrupted = True
+        # TRY NOT TO MODIFY: one CSV row and one progress-bar update per episode of all copies
+        episodes_done += E
+        sps = int(global_step / (time.time() - start_time))
+        csv_writer.writerow([episodes_done, global_step, f"{episode_return[:, 0].mean():.4f}",
+                             *[f"{r:.4f}" for r in episode_return.mean(axis=0)],
+                             f"{episode_collisions.mean():.4f}", f"{episode_detections.mean():.4f}",
+                             f"{episode_success.mean():.4f}", f"{critic_loss.item():.6f}",
+                             f"{actor_loss.item():.6f}", sps, f"{time.time() - start_time:.2f}"])
+        csv_file.flush()
+        progress.update(E)
+        progress.set_postfix(team_return=f"{episode_return[:, 0].mean():.1f}",
+                             success=f"{episode_success.mean():.2f}", sps=sps, updates=gradient_steps)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
     progress.close()
@@ -495,7 +496,9 @@ if __name__ == "__main__":
     plot_progress(csv_path, os.path.join(run_dir, "learning_curve.png"))
     print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
           f"in {time.time() - start_time:.0f} s; run folder {run_dir}")
-    if interrupted:
+    for stop, handler in previous_handlers.items():  # what was learned is saved: Ctrl-C may now stop the evaluation
+        signal.signal(stop, handler)
+    if stop_signals:
         print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; evaluate with\n"
               f"  python {VARIANT}.py --eval-only --checkpoint {model_path}")
         sys.exit(130)

@@ -9,10 +9,12 @@ import subprocess
 import sys
 import time
 
+import cffi
 import pytest
 import torch
 
 from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
+from env_wargame import WargameEnv
 
 EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score", "success_rate",
              "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "decision_ms"}
@@ -157,3 +159,23 @@ def test_kill_and_ctrl_c_of_a_background_run_save_too(stop, tmp_path):
     One script is enough: the block that handles them is the same in all four (tests/test_variants.py)."""
     ignore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731, what `&` does
     stop_training("maddpg", tmp_path, stop, preexec_fn=ignore_sigint)
+
+
+def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_path, monkeypatch):
+    """cffi swallows an exception raised inside a C callback, such as pymunk freeing the old space at each reset, so
+    a handler that raised KeyboardInterrupt there let the run go on (CI caught it once). Here the signal lands there
+    on purpose, on the third reset."""
+    ffi, reset, resets = cffi.FFI(), WargameEnv.reset, []
+
+    def reset_with_a_signal_inside_a_callback(self, *args, **kwargs):
+        resets.append(self)
+        if len(resets) == 3:
+            handle = ffi.gc(ffi.new("char[1]"), lambda _: signal.raise_signal(signal.SIGTERM))
+            del handle  # frees it: the destructor runs inside cffi's callback, as pymunk's do
+        assert len(resets) < 6, "the signal was lost: training went on"
+        return reset(self, *args, **kwargs)
+
+    monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal_inside_a_callback)
+    assert run_in_process("maddpg", *TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)) == 130
+    assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 3  # it finished the episode, no more
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # and gave the handlers back before it exited
