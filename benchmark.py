@@ -141,7 +141,8 @@ def sweep(args, plan):
     print(f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, {running}{len(todo)} to run "
           f"on {workers}")
     for p in elsewhere:
-        print(f"left to the other sweep: {os.path.join(run_folder(args, *p), RUNNING)} (delete it if that sweep is gone)")
+        marker = os.path.join(run_folder(args, *p), RUNNING)
+        print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
     failed = []
     with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(run, args, *p) for p in todo]
@@ -193,10 +194,18 @@ def steps_cell(evaluations, score=False):
     return cell + f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}" if score else cell
 
 
+def end_cell(evaluations):
+    """Where the UAVs are at the last evaluation step: each target's distance to its nearest UAV, and UAV speed
+    (a policy that circles its targets shows a gap above the goal radius, 0.1, at a speed well above 0)."""
+    gaps, speeds = ([e.get(key) for e in evaluations] for key in ("target_gap_at_end", "speed_at_end"))
+    return "-" if not gaps or None in gaps else f"{mean_std(gaps, 3)}, {mean_std(speeds, 3)}"
+
+
 def table(args, variants, seeds):
     head = ("| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | N = 6, and score | "
-            "N = 9, and score | score (N = 3) | decision ms | training s | env-steps/s |")
-    lines = [head, "|" + "---|" * 9]
+            "N = 9, and score | score (N = 3) | at the end, N = 3: target gap, speed | decision ms | training s | "
+            "env-steps/s |")
+    lines = [head, "|" + "---|" * 10]
     for variant in variants:
         at_three = load_runs(args, variant, 3, seeds)
         evaluations = [e for e, _ in at_three]
@@ -208,7 +217,7 @@ def table(args, variants, seeds):
             parts = [steps_cell(trained, score=True)] if trained else []
             parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
             cells.append("; ".join(parts) or "-")
-        cells += [mean_std([e["normalized_score"] for e in evaluations], 3),
+        cells += [mean_std([e["normalized_score"] for e in evaluations], 3), end_cell(evaluations),
                   mean_std([e["decision_ms"] for e in evaluations], 3),
                   mean_std([float(row["wall_time"]) for _, row in at_three], 0),
                   mean_std([float(row["sps"]) for _, row in at_three], 0)]
@@ -219,7 +228,7 @@ def table(args, variants, seeds):
         returns = " / ".join(f"{r:.1f}" for r in base[3]["return_per_agent"])
         steps = [steps_cell([base[n]]) for n in (3, 6, 9)]
         score = 1.0 if name == "oracle" else 0.0  # the two ends of the normalised scale
-        lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | - | - | - |")
+        lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | {end_cell([base[3]])} | - | - | - |")
     return "\n".join(lines)
 
 

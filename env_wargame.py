@@ -404,7 +404,10 @@ def rollout(env, act_fn, seed, record_frames=False):
     Returns per-episode arrays: team_return [E] (the sum over steps of the shared
     reward), return_per_agent [E, N], success [E] (every target covered at some
     step), steps_to_goal [E] (first such step, NaN if never), collisions [E] and
-    detections [E] (summed over steps); with record_frames, the frames of copy 0.
+    detections [E] (summed over steps); where the episode ends: target_gap_at_end
+    [E, N] (each target to its nearest UAV) and speed_at_end [E, N] (each UAV,
+    units/s), which tell a policy that settles on the targets from one that
+    circles them; with record_frames, the frames of copy 0.
     """
     obs, info = env.reset(seed=seed)
     E, N = env.num_envs, env.num_agents
@@ -420,8 +423,10 @@ def rollout(env, act_fn, seed, record_frames=False):
         detections += info["detected"].sum(axis=-1)
         if record_frames:
             frames.append(env.frame())
+    target_gap = np.linalg.norm(env.targets[:, None] - info["pos"][:, :, None, :2], axis=-1).min(axis=1)
     return {"team_return": returns[:, 0], "return_per_agent": returns, "success": ~np.isnan(steps_to_goal),
-            "steps_to_goal": steps_to_goal, "collisions": collisions, "detections": detections, "frames": frames}
+            "steps_to_goal": steps_to_goal, "collisions": collisions, "detections": detections,
+            "target_gap_at_end": target_gap, "speed_at_end": np.linalg.norm(env.vel, axis=-1), "frames": frames}
 
 
 def summarize(result):
@@ -436,6 +441,8 @@ def summarize(result):
         "steps_to_goal_std": float(reached.std()) if reached.size else None,
         "collisions": float(result["collisions"].mean()),
         "detections": float(result["detections"].mean()),
+        "target_gap_at_end": float(result["target_gap_at_end"].mean()),
+        "speed_at_end": float(result["speed_at_end"].mean()),
     }
 
 

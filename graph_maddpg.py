@@ -349,7 +349,8 @@ def write_evaluation(run_dir, args, policy_factory):
         steps = "never" if r["steps_to_goal_mean"] is None else f"{r['steps_to_goal_mean']:.1f}"
         print(f"eval N={n}: normalized score {r['normalized_score']:.3f}, success {r['success_rate']:.2f}, "
               f"steps to goal {steps}, return per agent {np.mean(r['return_per_agent']):.2f}, "
-              f"collisions {r['collisions']:.2f}, decision {r['decision_ms']:.3f} ms")
+              f"collisions {r['collisions']:.2f}, at the end {r['target_gap_at_end']:.3f} from a target and "
+              f"{r['speed_at_end']:.3f} units/s, decision {r['decision_ms']:.3f} ms")
     print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
     return results
 

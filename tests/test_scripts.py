@@ -17,7 +17,8 @@ from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_pro
 from env_wargame import WargameEnv
 
 EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score", "success_rate",
-             "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "decision_ms"}
+             "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "target_gap_at_end",
+             "speed_at_end", "decision_ms"}
 
 
 def read_progress(run_dir):
