@@ -7,6 +7,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
     python benchmark.py --quick                        # a tiny sweep: the whole pipeline in a couple of minutes
     python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
+    python benchmark.py --re-evaluate --results RESULTS.md  # the finished runs' models evaluated again, no training
 
 A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run that fails is
 reported with its log and the others go on. A run in progress in another sweep on this machine is left to it.
@@ -27,6 +28,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 from tqdm import tqdm
@@ -129,7 +131,40 @@ def run(args, variant, num_agents, seed):
             f.write(f"{platform.node()} {process.pid}\n")
         code = process.wait()
     os.remove(marker)
-    return variant, num_agents, seed, code
+    return variant, num_agents, seed, code, os.path.join(folder, "log.txt")
+
+
+def re_evaluate(args, variant, num_agents, seed):
+    """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put the new
+    eval.json in the run's folder. The file keeps the training's time, which the report gives as when it finished."""
+    folder = finished(run_folder(args, variant, num_agents, seed))
+    log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
+    if folder is None:
+        return variant, num_agents, seed, None, log_path
+    evaluation = os.path.join(folder, "eval.json")
+    with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
+        checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
+        code = subprocess.call([sys.executable, f"{VARIANTS[variant][0]}.py", "--eval-only", "--checkpoint",
+                                checkpoint, "--output-dir", scratch], cwd=ROOT, stdout=log, stderr=log)
+        if code == 0:
+            trained_at = os.path.getmtime(evaluation)
+            os.replace(glob.glob(os.path.join(scratch, "*", "eval.json"))[0], evaluation)
+            os.utime(evaluation, (trained_at, trained_at))
+    return variant, num_agents, seed, code, log_path
+
+
+def in_parallel(args, job, plan, what):
+    """job(args, *p) for each p of the plan, args.workers at a time; the failures, one line each."""
+    failed = []
+    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+        jobs = [pool.submit(job, args, *p) for p in plan]
+        for done in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run", desc=what):
+            variant, num_agents, seed, code, log = done.result()
+            if code:
+                failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, log in {log}")
+    for line in failed:
+        print(f"failed: {line}")
+    return failed
 
 
 def sweep(args, plan):
@@ -143,17 +178,7 @@ def sweep(args, plan):
     for p in elsewhere:
         marker = os.path.join(run_folder(args, *p), RUNNING)
         print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
-    failed = []
-    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(run, args, *p) for p in todo]
-        for job in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run", desc="benchmark"):
-            variant, num_agents, seed, code = job.result()
-            if code:
-                log = os.path.join(run_folder(args, variant, num_agents, seed), "log.txt")
-                failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, log in {log}")
-    for line in failed:
-        print(f"failed: {line}")
-    return failed
+    return in_parallel(args, run, todo, "benchmark")
 
 
 # ---------------------------------------------------------------------- the table
@@ -421,6 +446,9 @@ def main(argv=None):
     parser.add_argument("--print-commands", action="store_true", help="print one command line per run and stop")
     parser.add_argument("--report-only", action="store_true",
                         help="run nothing: curves, table and report from the runs finished so far (or on a cluster)")
+    parser.add_argument("--re-evaluate", action="store_true",
+                        help="train nothing: evaluate each finished run's model.pt again with the scripts as they "
+                             "are now (new eval.json fields), then curves, table and report")
     parser.add_argument("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
@@ -433,7 +461,10 @@ def main(argv=None):
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))
         return 0
-    failed = [] if args.report_only else sweep(args, plan)
+    if args.re_evaluate:
+        failed = in_parallel(args, re_evaluate, [p for p in plan if finished(run_folder(args, *p))], "re-evaluate")
+    else:
+        failed = [] if args.report_only else sweep(args, plan)
     for name, variants in FIGURES.items():
         plot_curves(args, args.seeds, os.path.join(args.output_dir, name), [v for v in variants if v in args.variants])
     text = table(args, args.variants, args.seeds)

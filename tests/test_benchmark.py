@@ -4,9 +4,11 @@ the report with the paper's claims checked."""
 import contextlib
 import io
 import os
+import json
 import platform
 import runpy
 import shlex
+import shutil
 import subprocess
 import sys
 
@@ -69,6 +71,25 @@ def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
     (tmp_path / benchmark["RUNNING"]).write_text(f"another-machine {gone.stdout.strip()}\n")
     assert benchmark["running_elsewhere"](str(tmp_path))  # its PID cannot be checked from here
 
+
+def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(quick, tmp_path):
+    out, _, _ = quick
+    shutil.copytree(out / "runs" / "maddpg__n3__s1", tmp_path / "runs" / "maddpg__n3__s1")
+    folder = benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
+    evaluation = os.path.join(folder, "eval.json")
+    with open(evaluation) as f:
+        fresh = json.load(f)
+    with open(evaluation, "w") as f:  # an evaluation written before the scripts reported where the UAVs end
+        json.dump({k: v for k, v in fresh.items() if k != "target_gap_at_end"}, f)
+    os.utime(evaluation, (1e9, 1e9))
+    before = sorted(os.listdir(folder))
+    code, printed = sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])  # RMADDPG never ran
+    with open(evaluation) as f:
+        again = json.load(f)
+    assert code == 0 and again["target_gap_at_end"] == fresh["target_gap_at_end"]
+    assert again["team_return"] == fresh["team_return"]  # the same noise-free episodes, the same model
+    assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(folder)) == before  # no training, no scratch
+    assert not (tmp_path / "runs" / "rmaddpg__n3__s1").exists()
 
 def test_printed_commands_run(tmp_path):
     code, printed = sweep(tmp_path, "--print-commands", variants=["Graph"])
