@@ -137,10 +137,8 @@ def run(args, variant, num_agents, seed):
 def re_evaluate(args, variant, num_agents, seed):
     """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put the new
     eval.json in the run's folder. The file keeps the training's time, which the report gives as when it finished."""
-    folder = finished(run_folder(args, variant, num_agents, seed))
     log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
-    if folder is None:
-        return variant, num_agents, seed, None, log_path
+    folder = finished(run_folder(args, variant, num_agents, seed))  # main passes finished runs only
     evaluation = os.path.join(folder, "eval.json")
     with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
         checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
@@ -461,10 +459,12 @@ def main(argv=None):
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))
         return 0
-    if args.re_evaluate:
+    if args.report_only:
+        failed = []
+    elif args.re_evaluate:
         failed = in_parallel(args, re_evaluate, [p for p in plan if finished(run_folder(args, *p))], "re-evaluate")
     else:
-        failed = [] if args.report_only else sweep(args, plan)
+        failed = sweep(args, plan)
     for name, variants in FIGURES.items():
         plot_curves(args, args.seeds, os.path.join(args.output_dir, name), [v for v in variants if v in args.variants])
     text = table(args, args.variants, args.seeds)
