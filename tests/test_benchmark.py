@@ -3,8 +3,8 @@ the report with the paper's claims checked."""
 
 import contextlib
 import io
-import os
 import json
+import os
 import platform
 import runpy
 import shlex
@@ -83,13 +83,14 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
         json.dump({k: v for k, v in fresh.items() if k != "target_gap_at_end"}, f)
     os.utime(evaluation, (1e9, 1e9))
     before = sorted(os.listdir(folder))
-    code, printed = sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])  # RMADDPG never ran
+    code, _ = sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])  # RMADDPG never ran
     with open(evaluation) as f:
         again = json.load(f)
     assert code == 0 and again["target_gap_at_end"] == fresh["target_gap_at_end"]
     assert again["team_return"] == fresh["team_return"]  # the same noise-free episodes, the same model
     assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(folder)) == before  # no training, no scratch
     assert not (tmp_path / "runs" / "rmaddpg__n3__s1").exists()
+
 
 def test_printed_commands_run(tmp_path):
     code, printed = sweep(tmp_path, "--print-commands", variants=["Graph"])

@@ -240,12 +240,12 @@ def test_rollout_counts_steps_to_goal():
     assert len(summary["return_per_agent"]) == 3
 
 
-
 def test_rollout_says_where_the_uavs_end():
     """The oracle parks a UAV on every target; random UAVs end far from them and still moving."""
     base = env_wargame.baselines(3)
     assert base["oracle"]["target_gap_at_end"] < 1e-3 and base["oracle"]["speed_at_end"] < 1e-3
     assert base["random"]["target_gap_at_end"] > 0.5 and base["random"]["speed_at_end"] > 0.3
+
 
 @pytest.mark.parametrize("suffix", ["png", "gif"])
 def test_render_episode_writes_a_picture(tmp_path, suffix):
