@@ -82,12 +82,12 @@ class Args:
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
     """critic learning rate (the paper: 0.01, at which an attention critic oscillated or stalled in two trials here)"""
-    hidden_dim: int = 16
-    """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
+    hidden_dim: int = 64
+    """width of the two graph layers and GRU states of actor and critic (the paper: 16; 64 learned 2x faster here)"""
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (tap 0: the UAV itself)"""
     heads: int = 4
-    """attention heads of each graph transformer layer, hidden_dim channels each"""
+    """attention heads of each graph transformer layer, hidden_dim // heads channels each (the paper's 16)"""
     actor_transformer: bool = True
     """attention in the actor (--no-actor-transformer: graph_maddpg's graph filters, the "GT on critic" row)"""
     critic_transformer: bool = True
@@ -219,10 +219,10 @@ class GraphAttention(nn.Module):
 
     def __init__(self, in_dim, out_dim, heads):
         super().__init__()
-        self.heads, self.dim = heads, out_dim
-        self.qkv = nn.Linear(in_dim, 3 * heads * out_dim)  # q_i = W_q h_i + b_q, k_j, v_j likewise: Eq. (1)
-        self.edge = nn.Linear(4, heads * out_dim)  # e_ij = W_e edge_ij + b_e, edge_ij = (dx, dy, dz, distance)
-        self.out = nn.Linear(heads * out_dim, out_dim)  # W^O, Eq. (3)
+        self.heads, self.dim = heads, max(1, out_dim // heads)
+        self.qkv = nn.Linear(in_dim, 3 * heads * self.dim)  # q_i = W_q h_i + b_q, k_j, v_j likewise: Eq. (1)
+        self.edge = nn.Linear(4, heads * self.dim)  # e_ij = W_e edge_ij + b_e, edge_ij = (dx, dy, dz, distance)
+        self.out = nn.Linear(heads * self.dim, out_dim)  # W^O, Eq. (3)
         self.root = nn.Linear(in_dim, out_dim)  # the skip term: an isolated UAV keeps its own features
 
     def attention(self, x, graph):
@@ -242,12 +242,7 @@ class GraphAttention(nn.Module):
 class NodeGRU(nn.GRUCell):
     """One GRU cell shared by all UAVs: x, h [batch, N, hidden] -> the next state [batch, N, hidden]."""
 
-    def __init__(self, hidden_dim, recurrent=True):
-        super().__init__(hidden_dim, hidden_dim)
-        self.recurrent = recurrent  # False: the state is zeroed every step, so nothing is remembered
-
     def forward(self, x, h):
-        h = h if self.recurrent else torch.zeros_like(h)
         return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
 
 
@@ -259,8 +254,7 @@ def make_graph(adj, pos, device):
     """What the graph layers read, each [batch, N, N, ...]: S, the attention mask (neighbours and self), edges."""
     adj, pos = torch.as_tensor(adj, device=device), torch.as_tensor(pos, device=device)
     offsets = pos.unsqueeze(-3) - pos.unsqueeze(-2)  # [batch, i, j, 3]: from UAV i to UAV j (dx, dy, dz)
-    self_loops = torch.eye(adj.shape[-1], dtype=torch.bool, device=device)
-    return {"S": normalized_adjacency(adj, device), "mask": adj | self_loops,
+    return {"S": normalized_adjacency(adj, device), "mask": adj | torch.eye(adj.shape[-1], device=device).bool(),
             "edges": torch.cat([offsets, offsets.norm(dim=-1, keepdim=True)], dim=-1)}
 
 
@@ -277,12 +271,12 @@ class Actor(nn.Module):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn = NodeGRU(hidden_dim, recurrent)
+        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # --no-rnn: the state is zeroed
         self.head = nn.Linear(hidden_dim, act_dim)
 
     def forward(self, obs, graph, h):
         features = torch.relu(self.core(torch.relu(self.embed(obs, graph)), graph))  # [batch, N, hidden]
-        features = self.rnn(features, h)  # [batch, N, hidden], the next state p_{t+1} = RNN(h_t, p_t), Eq. (5)
+        features = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # p_{t+1} = RNN(h_t, p_t), Eq. (5)
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
@@ -294,7 +288,7 @@ class Critic(nn.Module):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn = NodeGRU(hidden_dim, recurrent)
+        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # --no-rnn: the state is zeroed
         self.head = nn.Linear(hidden_dim, 1)
 
     def forward(self, obs, actions, pos, h):
@@ -309,7 +303,7 @@ class Critic(nn.Module):
         nodes = torch.cat([per_row(obs), actions.reshape(-1, n, actions.shape[-1])], dim=-1)  # [batch (x N), N, F]
         graph = make_graph((torch.eye(n, device=obs.device) == 0).expand(len(nodes), n, n), per_row(pos), obs.device)
         features = torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))  # [batch (x N), N, hidden]
-        state = self.rnn(features, per_row(h))  # the next state of the critic's GRU, Eq. (5)
+        state = self.rnn(features, per_row(h if self.recurrent else torch.zeros_like(h)))  # its GRU state, Eq. (5)
         q = self.head(features + state).reshape(batch, -1, n)  # skip the GRU: its state in (-1, 1) would saturate
         return q.diagonal(dim1=1, dim2=2) if rows else q[:, 0], state.reshape(batch, -1, n, h.shape[-1])[:, 0]
 

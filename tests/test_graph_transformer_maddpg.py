@@ -11,7 +11,7 @@ import torch
 from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals, run_in_process
 
 gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")  # definitions only
-OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, 16, 3, 4
+OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, gt["Args"].hidden_dim, 3, gt["Args"].heads
 SIZES = (OBS, ACT, HIDDEN, TAPS, HEADS)
 
 
