@@ -68,8 +68,8 @@ class Args:
     capture_gif: bool = False
     """also write an animated GIF of the first evaluation episode next to trajectory.png (a few seconds more)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 56_000  # 1.4M env steps: 15 CPU minutes
-    """training episodes, counted over all env copies (the paper: 25,000; the default fits the README's time bar)"""
+    total_episodes: int = 56_000  # 1.4M env steps: 28 CPU minutes
+    """training episodes, counted over all env copies (the paper: 25,000; 32,000 fit 15 minutes but scored 0.80)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
     batch_size: int = 256
@@ -83,7 +83,7 @@ class Args:
     critic_lr: float = 1e-3
     """critic learning rate (the paper: 0.01, at which an attention critic oscillated or stalled in two trials here)"""
     hidden_dim: int = 64
-    """width of the two graph layers and GRU states of actor and critic (the paper: 16; 64 learned 2x faster here)"""
+    """width of the graph layers and GRU states of actor and critic (the paper: 16, at which UAVs circled targets)"""
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (tap 0: the UAV itself)"""
     heads: int = 4
