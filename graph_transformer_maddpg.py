@@ -68,7 +68,7 @@ class Args:
     capture_gif: bool = False
     """also write an animated GIF of the first evaluation episode next to trajectory.png (a few seconds more)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 56_000  # 1.4M env steps: 28 CPU minutes
+    total_episodes: int = 56_000  # 1.4M env steps: 23 CPU minutes
     """training episodes, counted over all env copies (the paper: 25,000; 32,000 fit 15 minutes but scored 0.80)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
