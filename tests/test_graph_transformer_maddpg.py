@@ -74,10 +74,12 @@ def test_isolated_uav_acts_finitely_and_the_same_weights_serve_any_n():
 
 def test_no_rnn_ignores_the_state():
     torch.manual_seed(0)
-    actor = gt["Actor"](*SIZES, True, False)
+    actor, critic = gt["Actor"](*SIZES, True, False), gt["Critic"](*SIZES, True, False)
     obs, adj, pos = random_world(3, 3)
-    graph = gt["make_graph"](adj, pos, "cpu")
-    assert torch.equal(actor(obs, graph, torch.zeros(3, 3, HIDDEN))[0], actor(obs, graph, torch.randn(3, 3, HIDDEN))[0])
+    graph, actions, h = gt["make_graph"](adj, pos, "cpu"), torch.rand(3, 3, ACT), torch.randn(3, 3, HIDDEN)
+    assert torch.equal(actor(obs, graph, torch.zeros_like(h))[0], actor(obs, graph, h)[0])
+    pos = torch.as_tensor(pos)
+    assert torch.equal(critic(obs, actions, pos, torch.zeros_like(h))[0], critic(obs, actions, pos, h)[0])
 
 
 def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
