@@ -5,6 +5,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py                                # every Table 1 row, seeds 1 2 3, on 3 UAVs
     python benchmark.py --results RESULTS.md           # the same, and the report of RESULTS.md with its plots
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
+    python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1 2 3 on 3 UAVs, seed 1 on 6 and 9
     python benchmark.py --quick                        # a tiny sweep: the whole pipeline in a couple of minutes
     python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
     python benchmark.py --re-evaluate --results RESULTS.md  # the finished runs' models evaluated again, no training
@@ -354,6 +355,9 @@ def write_results(args, plan, text, argv):
     episodes, horizon = evaluation_budget(args)
     paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |" for row, (reward, steps, ms) in PAPER_TABLE_1.items())
     kept = "## Reading\n\nNot written yet for this sweep.\n"
+    scale_seeds = ", ".join(map(str, args.seeds[:args.seeds_at_scale]))
+    scale_note = f" The runs trained on more than 3 UAVs are of seed {scale_seeds} only (`--seeds-at-scale`)." \
+        if args.seeds[:args.seeds_at_scale] != args.seeds and set(args.num_agents) != {3} else ""
     if os.path.exists(args.results):
         with open(args.results) as f:
             kept = f.read().partition(READING_MARK + "\n")[2] or kept
@@ -366,7 +370,8 @@ Every number is from the scripts' own noise-free evaluation: {episodes} fixed ep
 `EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the
 three "return per agent" figures are the same team return. Steps to goal are over the episodes that covered every
 target, followed by the fraction of episodes that did. At N = 6 and 9, "zero-shot" marks a graph network trained on
-3 UAVs and run on more. The score is `(R - R_random) / (R_oracle - R_random)` against the baselines at that N.
+3 UAVs and run on more. The score is `(R - R_random) / (R_oracle - R_random)` against the baselines at that
+N.{scale_note}
 
 ## Table 1 on this world
 
@@ -432,13 +437,22 @@ def plot_curves(args, seeds, path, variants):
     plt.close(fig)
 
 
+def positive(text):
+    """An argparse type: a count of one or more."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return int(text)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="ROW",
                         help=f"rows of Table 1 to run, of: {', '.join(VARIANTS)}")
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
-    parser.add_argument("--num-agents", nargs="+", type=int, default=[3], help="UAV counts to train on")
-    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="runs side by side (one core each)")
+    parser.add_argument("--num-agents", nargs="+", type=positive, default=[3], help="UAV counts to train on")
+    parser.add_argument("--seeds-at-scale", type=positive, metavar="K",
+                        help="train only the first K seeds on UAV counts other than 3 (default: every seed)")
+    parser.add_argument("--workers", type=positive, default=os.cpu_count(), help="runs side by side (one core each)")
     parser.add_argument("--output-dir", default="benchmark", help="runs, plots and the table go here")
     parser.add_argument("--quick", action="store_true", help="a tiny budget per run: the pipeline, not results")
     parser.add_argument("--print-commands", action="store_true", help="print one command line per run and stop")
@@ -450,11 +464,10 @@ def main(argv=None):
     parser.add_argument("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
-    if args.workers < 1 or min(args.num_agents) < 1:
-        parser.error("--workers and --num-agents must be positive")
     # 3 UAVs first, then seed by seed, so that a sweep stopped half way has every row at its first seeds
     plan = [(v, n, s) for n in args.num_agents if n == 3 for s in args.seeds for v in args.variants]
-    plan += [(v, n, s) for s in args.seeds for v in args.variants for n in args.num_agents if n != 3]
+    seeds_at_scale = args.seeds[:args.seeds_at_scale]  # every seed when the flag is not given
+    plan += [(v, n, s) for s in seeds_at_scale for v in args.variants for n in args.num_agents if n != 3]
     if args.print_commands:
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))

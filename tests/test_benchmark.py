@@ -114,6 +114,22 @@ def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes
     assert "--total-episodes" not in trained_on_3  # the script's own default
 
 
+def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
+    code, printed = sweep(tmp_path, "--print-commands", "--num-agents", "3", "6", "--seeds", "1", "2", "3",
+                          "--seeds-at-scale", "1", variants=["Graph"])
+    runs = [shlex.split(line) for line in printed.strip().splitlines()]
+    assert code == 0
+    assert [(argv[argv.index("--num-agents") + 1], argv[argv.index("--seed") + 1]) for argv in runs] == [
+        ("3", "1"), ("3", "2"), ("3", "3"), ("6", "1")]
+
+
+def test_bad_counts_end_in_one_sentence(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        benchmark["main"](["--seeds-at-scale", "0", "--output-dir", str(tmp_path)])
+    assert stop.value.code == 2 and "--seeds-at-scale: must be a positive integer, got '0'" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     monkeypatch.setitem(benchmark["VARIANTS"], "Broken", ("maddpg", ["--no-such-flag"]))
     code, printed = sweep(tmp_path, variants=["Broken", "MADDPG"])
