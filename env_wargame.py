@@ -28,7 +28,10 @@ target i instead (then E_c is the distance to the UAV's own target).
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
 k nearest targets, teammates and radars, zero-padded with a mask), so obs_dim
-does not depend on N and one network can act for any number of UAVs.
+does not depend on N and one network can act for any number of UAVs. For the
+same reason a UAV's comm graph links it to at most `comm_neighbours` (2)
+teammates, the nearest within `comm_range`: on 3 UAVs it never has more, so a
+graph network trained there meets no larger neighbourhood on 6 or 9.
 
     env = WargameEnv(num_agents=3, num_envs=16, seed=0)
     obs, info = env.reset()                      # obs [E, N, obs_dim] float32
@@ -80,6 +83,7 @@ class WargameEnv:
         assigned_goals=False,
         arena_size=1.0,
         comm_range=1.0,
+        comm_neighbours=2,
         sensor_range=1.0,
         k_nearest=3,
         uav_radius=0.05,
@@ -99,7 +103,7 @@ class WargameEnv:
         substeps=2,
     ):
         for name, value in [("num_agents", num_agents), ("num_envs", num_envs), ("max_steps", max_steps),
-                            ("k_nearest", k_nearest), ("substeps", substeps)]:
+                            ("k_nearest", k_nearest), ("comm_neighbours", comm_neighbours), ("substeps", substeps)]:
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if num_radars is None:
@@ -111,7 +115,7 @@ class WargameEnv:
         self.num_agents, self.num_radars, self.num_envs, self.max_steps = num_agents, num_radars, num_envs, max_steps
         self.assigned_goals, self.k_nearest = assigned_goals, k_nearest
         self.arena_half = arena_size * math.sqrt(num_agents / 3)  # half the side; area grows with N
-        self.comm_range, self.sensor_range = comm_range, sensor_range
+        self.comm_range, self.comm_neighbours, self.sensor_range = comm_range, comm_neighbours, sensor_range
         self.uav_radius, self.goal_radius = uav_radius, goal_radius
         self.max_speed, self.max_accel, self.damping, self.climb_rate = max_speed, max_accel, damping, climb_rate
         self.z_min, self.z_max, self.z_separation = z_min, z_max, z_separation
@@ -279,6 +283,11 @@ class WargameEnv:
     def _info(self, m):
         adj = m["mate_dist"] < self.comm_range
         adj[:, self._agent_index, self._agent_index] = False  # no self-loops
+        if self.comm_neighbours < self.num_agents - 1:  # keep each UAV's nearest comm_neighbours links only
+            nearest = np.argsort(np.where(adj, m["mate_dist"], np.inf), axis=-1)[..., :self.comm_neighbours]
+            kept = np.zeros_like(adj)
+            np.put_along_axis(kept, nearest, True, axis=-1)
+            adj &= kept  # adj[e, i, j]: UAV i hears UAV j (no longer symmetric)
         if self.assigned_goals:
             at_goal = m["own_target_dist"] < self.goal_radius
             success = at_goal.all(axis=-1)

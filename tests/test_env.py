@@ -187,17 +187,26 @@ def test_radar_sees_high_flight_from_far_and_misses_low_flight():
     assert rewards_high[0, 0] < rewards_low[0, 0]  # the detection penalty
 
 
-def test_adjacency_matches_brute_force_distances():
-    env = WargameEnv(num_agents=9, num_envs=3, seed=5)
+@pytest.mark.parametrize("comm_neighbours", [2, 8])
+def test_adjacency_links_each_uav_to_its_nearest_teammates_in_range(comm_neighbours):
+    env = WargameEnv(num_agents=9, num_envs=3, seed=5, comm_neighbours=comm_neighbours)
     env.reset()
     for t in range(10):
         _, _, _, _, info = env.step(random_actions(env, t))
         pos = info["pos"].astype(np.float64)
         for e in range(3):
             for i in range(9):
-                for j in range(9):
-                    close = np.hypot(*(pos[e, i, :2] - pos[e, j, :2])) < env.comm_range
-                    assert info["adj"][e, i, j] == (close and i != j)
+                distance = {j: np.hypot(*(pos[e, i, :2] - pos[e, j, :2])) for j in range(9) if j != i}
+                in_range = sorted((d, j) for j, d in distance.items() if d < env.comm_range)
+                heard = {j for _, j in in_range[:comm_neighbours]}
+                assert set(np.flatnonzero(info["adj"][e, i])) == heard
+
+
+def test_on_3_uavs_the_neighbour_cap_never_cuts_a_link():
+    capped, uncapped = WargameEnv(num_agents=3, num_envs=64, seed=2), WargameEnv(num_agents=3, num_envs=64, seed=2,
+                                                                                  comm_neighbours=2 ** 20)
+    (_, a), (_, b) = capped.reset(), uncapped.reset()
+    assert (a["adj"] == b["adj"]).all() and a["adj"].any()
 
 
 def test_success_when_every_target_is_covered():
