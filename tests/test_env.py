@@ -103,6 +103,7 @@ def test_bad_actions_raise_a_clear_error(bad, message):
     ({"num_envs": -1}, "num_envs must be a positive integer"),
     ({"max_steps": 2.5}, "max_steps must be a positive integer"),
     ({"num_radars": -1}, "num_radars must be a non-negative integer"),
+    ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
     ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
 ])
 def test_bad_construction_raises_a_clear_error(kwargs, message):
