@@ -355,9 +355,9 @@ def write_results(args, plan, text, argv):
     episodes, horizon = evaluation_budget(args)
     paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |" for row, (reward, steps, ms) in PAPER_TABLE_1.items())
     kept = "## Reading\n\nNot written yet for this sweep.\n"
-    scale_seeds = ", ".join(map(str, args.seeds[:args.seeds_at_scale]))
-    scale_note = f" The runs trained on more than 3 UAVs are of seed {scale_seeds} only (`--seeds-at-scale`)." \
-        if args.seeds[:args.seeds_at_scale] != args.seeds and set(args.num_agents) != {3} else ""
+    scale_seeds = args.seeds[:args.seeds_at_scale]
+    scale_note = f" The runs trained on more than 3 UAVs are of seed {', '.join(map(str, scale_seeds))} only " \
+        "(`--seeds-at-scale`)." if scale_seeds != args.seeds and set(args.num_agents) != {3} else ""
     if os.path.exists(args.results):
         with open(args.results) as f:
             kept = f.read().partition(READING_MARK + "\n")[2] or kept

@@ -204,10 +204,15 @@ def test_adjacency_links_each_uav_to_its_nearest_teammates_in_range(comm_neighbo
 
 
 def test_on_3_uavs_the_neighbour_cap_never_cuts_a_link():
-    capped, uncapped = WargameEnv(num_agents=3, num_envs=64, seed=2), WargameEnv(num_agents=3, num_envs=64, seed=2,
-                                                                                  comm_neighbours=2 ** 20)
-    (_, a), (_, b) = capped.reset(), uncapped.reset()
-    assert (a["adj"] == b["adj"]).all() and a["adj"].any()
+    """So training on 3 UAVs sees the plain comm graph; a cap of 1 does cut links, so the comparison can fail."""
+    def graphs(**kwargs):
+        env = WargameEnv(num_agents=3, num_envs=64, seed=2, **kwargs)
+        env.reset()
+        return np.stack([env.step(random_actions(env, t))[4]["adj"] for t in range(10)])
+
+    default, uncapped = graphs(), graphs(comm_neighbours=2 ** 20)
+    assert default.any() and np.array_equal(default, uncapped)
+    assert not np.array_equal(graphs(comm_neighbours=1), uncapped)
 
 
 def test_success_when_every_target_is_covered():
