@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals, run_in_process
+from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
 
 gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")  # definitions only
 OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, gt["Args"].hidden_dim, 3, gt["Args"].heads
@@ -112,8 +112,15 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
     assert buffer["pos"].shape == (args.buffer_size, 3, 3) and buffer["adj"].dtype == bool
 
 
-@pytest.mark.parametrize("flag", ["--no-actor-transformer", "--no-critic-transformer", "--no-rnn"])
-def test_ablation_flags_train(flag, tmp_path):
+@pytest.mark.parametrize("flag, filter_in, recurrent", [("--no-actor-transformer", "actor", True),
+                                                        ("--no-critic-transformer", "critic", True),
+                                                        ("--no-rnn", None, False)])
+def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, recurrent, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert run_in_process("graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)) == 0
+        run = run_for_globals("graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path))
+    for name in ("actor", "critic"):
+        layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]  # the run's own classes
+        assert isinstance(run[name].embed, layer) and isinstance(run[name].core, layer), name
+        assert run[name].recurrent == recurrent, name
+    assert run["gradient_steps"] > 0
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4
