@@ -62,6 +62,17 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
     assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
 
 
+def test_critic_reads_q_i_of_row_i_as_a_call_on_that_joint_action_alone():
+    """Eq. (8) evaluates N joint actions per sample in one call: row i must give the Q_i a call on row i gives."""
+    torch.manual_seed(0)
+    critic = gt["Critic"](*SIZES)
+    obs, _, pos = random_world(5, 4)
+    pos, h, joint = torch.as_tensor(pos), torch.randn(5, 4, HIDDEN), torch.rand(5, 4, 4, ACT)
+    q_rows, _ = critic(obs, joint, pos, h)
+    for i in range(4):
+        assert torch.allclose(q_rows[:, i], critic(obs, joint[:, i], pos, h)[0][:, i], atol=1e-5)
+
+
 def test_isolated_uav_acts_finitely_and_the_same_weights_serve_any_n():
     torch.manual_seed(0)
     actor = gt["Actor"](*SIZES)
