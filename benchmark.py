@@ -9,6 +9,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --quick                        # a tiny sweep: the whole pipeline in a couple of minutes
     python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
     python benchmark.py --re-evaluate --results RESULTS.md  # the finished runs' models evaluated again, no training
+    python benchmark.py --update-cost --num-agents 3 6 9    # what one update round costs, each script, no training
 
 A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run that fails is
 reported with its log and the others go on. A run in progress in another sweep on this machine is left to it.
@@ -178,6 +179,57 @@ def sweep(args, plan):
         marker = os.path.join(run_folder(args, *p), RUNNING)
         print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
     return in_parallel(args, run, todo, "benchmark")
+
+
+# ---------------------------------------------------------------------- the cost of an update round
+COST_ROWS = {  # each script at its defaults, and the paper's Eq. (8) actor loss in the transformer
+    "maddpg.py": ("maddpg", []),
+    "rmaddpg.py": ("rmaddpg", []),
+    "graph_maddpg.py": ("graph_maddpg", []),
+    "graph_transformer_maddpg.py": ("graph_transformer_maddpg", []),
+    "graph_transformer_maddpg.py --no-centralised-gradient": ("graph_transformer_maddpg",
+                                                              ["--no-centralised-gradient"]),
+}
+COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 4, 4
+"""progress.csv rows (one per batch of episodes of all env copies) timed before and after learning starts"""
+
+
+def update_cost(script, flags, num_agents, folder):
+    """(ms per update round, env-steps/s of acting alone) of a script, read off its own progress.csv.
+
+    The script runs with its defaults, except that learning starts after COST_ROWS_OF_ACTING + 1 batches of
+    episodes: the rows before time acting alone, the rows after time acting plus a known number of rounds."""
+    with open(os.path.join(ROOT, f"{script}.py")) as f:  # the defaults that size a row: its env steps
+        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    defaults = {a.target.id: ast.literal_eval(a.value) for a in body if isinstance(a, ast.AnnAssign)
+                and a.target.id in ("num_envs", "max_steps", "update_every", "batch_size")}
+    steps_per_row = defaults["num_envs"] * defaults["max_steps"]
+    acting_rows = max(COST_ROWS_OF_ACTING + 1, -(-defaults["batch_size"] // steps_per_row))
+    rows = acting_rows + 1 + COST_ROWS_OF_UPDATES  # the first row with updates only warms them up
+    cmd = [sys.executable, f"{script}.py", *flags, "--num-agents", str(num_agents), "--total-episodes",
+           str(rows * defaults["num_envs"]), "--learning-starts", str(acting_rows * steps_per_row),
+           "--eval-episodes", "1", "--eval-max-steps", "2", "--output-dir", folder]
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+    with open(glob.glob(os.path.join(folder, "*", "progress.csv"))[0]) as f:
+        wall = np.diff([0.0] + [float(r["wall_time"]) for r in csv.DictReader(f)])  # seconds per row
+    acting = float(np.median(wall[1:acting_rows]))  # the first row pays torch's first calls
+    with_updates = float(np.median(wall[acting_rows + 1:]))
+    rounds_per_row = steps_per_row / defaults["update_every"]
+    return 1000 * (with_updates - acting) / rounds_per_row, steps_per_row / acting
+
+
+def cost_table(args):
+    """The update-round cost of every script at every --num-agents, one run at a time, as a markdown table."""
+    lines = ["| script | " + " | ".join(f"N = {n}: ms per round, env-steps/s acting" for n in args.num_agents)
+             + " |", "|---|" + "---|" * len(args.num_agents)]
+    with tempfile.TemporaryDirectory() as scratch:
+        for name, (script, flags) in tqdm(COST_ROWS.items(), unit="script", desc="update cost"):
+            cells = []
+            for n in args.num_agents:
+                ms, sps = update_cost(script, flags, n, os.path.join(scratch, f"{slug(name)}__{n}"))
+                cells.append(f"{ms:.1f}, {sps:,.0f}")
+            lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------- the table
@@ -461,6 +513,9 @@ def main(argv=None):
     parser.add_argument("--re-evaluate", action="store_true",
                         help="train nothing: evaluate each finished run's model.pt again with the scripts as they "
                              "are now (new eval.json fields), then curves, table and report")
+    parser.add_argument("--update-cost", action="store_true",
+                        help="train nothing: time one update round and acting alone for each script at each "
+                             "--num-agents, one after the other, and print the table")
     parser.add_argument("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
@@ -468,6 +523,9 @@ def main(argv=None):
     plan = [(v, n, s) for n in args.num_agents if n == 3 for s in args.seeds for v in args.variants]
     seeds_at_scale = args.seeds[:args.seeds_at_scale]  # every seed when the flag is not given
     plan += [(v, n, s) for s in seeds_at_scale for v in args.variants for n in args.num_agents if n != 3]
+    if args.update_cost:
+        print(cost_table(args))
+        return 0
     if args.print_commands:
         for p in plan:
             print(shlex.join(command(args, *p, python="python")))

@@ -70,8 +70,8 @@ class Args:
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 56_000  # 1.4M env steps: 23 CPU minutes
     """training episodes, counted over all env copies (the paper: 25,000; 32,000 fit 15 minutes but scored 0.80)"""
-    buffer_size: int = 1_000_000
-    """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
+    buffer_size: int = 200_000
+    """replay buffer capacity (the paper: 5e5 or 1e6); its GRU states go stale, as in rmaddpg.py: 2e5"""
     batch_size: int = 256
     """transitions per gradient step (the paper and MADDPG: 1024; 256 gave 3x the updates per second in a trial)"""
     gamma: float = 0.95
@@ -94,6 +94,8 @@ class Args:
     """attention in the critic (--no-critic-transformer: graph filters, the "GT on actor" row)"""
     rnn: bool = True
     """carry the GRU states p_i through the episode (--no-rnn: zero them every step)"""
+    centralised_gradient: bool = False
+    """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)): one critic call instead of Eq. (8)'s N (as in FACMAC)"""
     max_grad_norm: float = 0.5
     """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
@@ -188,10 +190,11 @@ def load_checkpoint(path):
     if not os.path.isfile(path):
         fail(f"checkpoint {path} does not exist")
     try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # a truncated or foreign file: say so in one line
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data: no code runs
+    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
         fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
-    if not isinstance(saved, dict) or "variant" not in saved:
+    if not (isinstance(saved, dict) and "variant" in saved and isinstance(saved.get("args"), dict)
+            and "num_agents" in saved["args"]):
         fail(f"{path} is not a checkpoint written by these scripts")
     if saved["variant"] != VARIANT:
         fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: evaluate it with that script")
@@ -226,17 +229,16 @@ class GraphAttention(nn.Module):
         self.root = nn.Linear(in_dim, out_dim)  # the skip term: an isolated UAV keeps its own features
 
     def attention(self, x, graph):
-        """Weights [batch, i, j, heads] of sender j for receiver i, and the values [batch, i, j, heads, dim]."""
-        batch, n, heads, dim = x.shape[0], x.shape[1], self.heads, self.dim
-        q, k, v = self.qkv(x).view(batch, 1, n, 3, heads, dim).unbind(3)  # each [batch, 1, j, heads, dim]
-        edge = self.edge(graph["edges"]).view(batch, n, n, heads, dim)  # [batch, i, j, heads, dim]
-        scores = (q.transpose(1, 2) * (k + edge)).sum(-1) / dim**0.5  # <q_i, k_j + e_ij> / sqrt(d), i the receiver
+        """Weights [..., i, j, heads] of sender j for receiver i, and the values [..., i, j, heads, dim]."""
+        q, k, v = self.qkv(x).unflatten(-1, (3, self.heads, self.dim)).unsqueeze(-5).unbind(-3)  # [..., 1, j, h, d]
+        edge = self.edge(graph["edges"]).unflatten(-1, (self.heads, self.dim))  # [..., i, j, heads, dim]
+        scores = (q.transpose(-4, -3) * (k + edge)).sum(-1) / self.dim**0.5  # <q_i, k_j + e_ij> / sqrt(d)
         # Eq. (2) as a softmax over j: printed without exp, a normalised dot product can be negative or divide by 0
-        return scores.masked_fill(~graph["mask"].unsqueeze(-1), float("-inf")).softmax(dim=2), v + edge
+        return scores.masked_fill(~graph["mask"].unsqueeze(-1), float("-inf")).softmax(dim=-2), v + edge
 
     def forward(self, x, graph):
         weights, values = self.attention(x, graph)
-        return self.out((weights.unsqueeze(-1) * values).sum(dim=2).flatten(2)) + self.root(x)  # Eq. (3): W^O, heads
+        return self.out((weights.unsqueeze(-1) * values).sum(dim=-3).flatten(-2)) + self.root(x)  # Eq. (3)
 
 
 class NodeGRU(nn.GRUCell):
@@ -292,20 +294,34 @@ class Critic(nn.Module):
         self.head = nn.Linear(hidden_dim, 1)
 
     def forward(self, obs, actions, pos, h):
-        """obs [batch, N, obs_dim]; actions [batch, N, act_dim], or [batch, N, N, act_dim] with a joint action
-        per critic (row i for Q_i); pos [batch, N, 3]; h [batch, N, hidden]. Returns Q_i [batch, N] and the next h."""
-        batch, n = obs.shape[:2]
-        rows = actions.dim() == 4  # then each row is a graph of its own, and Q_i is read at node i of row i
+        """Q_i of every UAV i and the next states: obs [batch, N, obs_dim], actions [batch, N, act_dim],
+        pos [batch, N, 3], h [batch, N, hidden] -> Q [batch, N], h' [batch, N, hidden]."""
+        features = self.graph_features(obs, actions, pos)  # [batch, N, hidden]
+        return self.q_and_state(features, h)
 
-        def per_row(t):  # [batch, N, ...] -> [batch x N rows, N, ...] when each row is a graph of its own
-            return t.unsqueeze(1).expand(batch, n, *t.shape[1:]).flatten(0, 1) if rows else t
+    def graph_features(self, obs, actions, pos):
+        """The two graph layers over the complete graph of nodes [o_i, a_i]: [..., N, F] -> [..., N, hidden]."""
+        n = obs.shape[-2]
+        complete = ~torch.eye(n, dtype=torch.bool, device=obs.device)
+        graph = make_graph(complete.expand(*obs.shape[:-1], n), pos, obs.device)
+        nodes = torch.cat([obs, actions], dim=-1)
+        return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
 
-        nodes = torch.cat([per_row(obs), actions.reshape(-1, n, actions.shape[-1])], dim=-1)  # [batch (x N), N, F]
-        graph = make_graph((torch.eye(n, device=obs.device) == 0).expand(len(nodes), n, n), per_row(pos), obs.device)
-        features = torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))  # [batch (x N), N, hidden]
-        state = self.rnn(features, per_row(h if self.recurrent else torch.zeros_like(h)))  # its GRU state, Eq. (5)
-        q = self.head(features + state).reshape(batch, -1, n)  # skip the GRU: its state in (-1, 1) would saturate
-        return q.diagonal(dim1=1, dim2=2) if rows else q[:, 0], state.reshape(batch, -1, n, h.shape[-1])[:, 0]
+    def q_and_state(self, features, h):
+        state = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # its GRU state, Eq. (5)
+        return self.head(features + state).squeeze(-1), state  # skip the GRU: its state in (-1, 1) would saturate
+
+    def q_own_action(self, obs, stored_actions, new_actions, pos, h):
+        """Eq. (8)'s Q_i(x, p_i, a_1..a_N), a_i from the current actor and the others as stored, for every i:
+        the loop `for i: joint = stored_actions.clone(); joint[:, i] = new_actions[:, i]; q[:, i] = Q_i(joint)`
+        as one call on N graphs per sample, row i holding Q_i's joint action. Returns [batch, N]."""
+        n = obs.shape[1]
+        own = torch.eye(n, dtype=torch.bool, device=obs.device).unsqueeze(-1)  # [row i, UAV j, 1]: j == i
+        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))  # [batch, row, N, act]
+        same_in_every_row = [t.unsqueeze(1).expand(-1, n, *t.shape[1:]) for t in (obs, pos)]
+        features = self.graph_features(same_in_every_row[0], joint, same_in_every_row[1])  # [batch, row, N, hid]
+        own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i: [batch, N, hidden]
+        return self.q_and_state(own_features, h)[0]  # the GRU and head run where Q_i is read only
 
 
 def make_policy(actor, device):
@@ -541,12 +557,12 @@ if __name__ == "__main__":
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                # Q_i sees agent i's action from its current actor and the other agents' stored actions.
                 new_actions, pre_tanh, _ = actor(b["obs"], make_graph(b["adj"], b["pos"], device), b["actor_h"])
-                own = torch.eye(N, dtype=torch.bool, device=device).view(1, N, N, 1)
-                joint = torch.where(own, new_actions.unsqueeze(1), b["actions"].unsqueeze(1))  # [batch, N, N, act]
-                actor_loss = -critic(b["obs"], joint, b["pos"], b["critic_h"])[0].mean()  # Eq. (8)-(9), through a_i
-                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
+                if args.centralised_gradient:  # every UAV's action from the current actor, one critic call
+                    q_new = critic(b["obs"], new_actions, b["pos"], b["critic_h"])[0]  # [batch, N]
+                else:  # Eq. (8): Q_i sees a_i from the current actor and the other UAVs' stored actions
+                    q_new = critic.q_own_action(b["obs"], b["actions"], new_actions, b["pos"], b["critic_h"])
+                actor_loss = -q_new.mean() + args.actor_reg * pre_tanh.pow(2).mean()  # Eq. (9), penalised
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
                 nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)

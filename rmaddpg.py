@@ -183,10 +183,11 @@ def load_checkpoint(path):
     if not os.path.isfile(path):
         fail(f"checkpoint {path} does not exist")
     try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # a truncated or foreign file: say so in one line
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data: no code runs
+    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
         fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
-    if not isinstance(saved, dict) or "variant" not in saved:
+    if not (isinstance(saved, dict) and "variant" in saved and isinstance(saved.get("args"), dict)
+            and "num_agents" in saved["args"]):
         fail(f"{path} is not a checkpoint written by these scripts")
     if saved["variant"] != VARIANT:
         fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: evaluate it with that script")

@@ -62,15 +62,24 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
     assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
 
 
-def test_critic_reads_q_i_of_row_i_as_a_call_on_that_joint_action_alone():
-    """Eq. (8) evaluates N joint actions per sample in one call: row i must give the Q_i a call on row i gives."""
+@pytest.mark.parametrize("transformer", [True, False])
+def test_eq8_rows_give_the_q_i_and_gradient_of_the_loop_over_agents(transformer):
+    """q_own_action runs N graphs per sample, and the GRU and head at node i of row i only: it must give the loop
+    over i of a critic call on the joint action with a_i new, the same values and the same gradient to a_i."""
     torch.manual_seed(0)
-    critic = gt["Critic"](*SIZES)
+    critic = gt["Critic"](*SIZES, transformer)
     obs, _, pos = random_world(5, 4)
-    pos, h, joint = torch.as_tensor(pos), torch.randn(5, 4, HIDDEN), torch.rand(5, 4, 4, ACT)
-    q_rows, _ = critic(obs, joint, pos, h)
+    pos, h, stored = torch.as_tensor(pos), torch.randn(5, 4, HIDDEN), torch.rand(5, 4, ACT)
+    new = torch.rand(5, 4, ACT, requires_grad=True)
+    rows = critic.q_own_action(obs, stored, new, pos, h)
+    (grad_rows,) = torch.autograd.grad(rows.sum(), new)
+    loop = []
     for i in range(4):
-        assert torch.allclose(q_rows[:, i], critic(obs, joint[:, i], pos, h)[0][:, i], atol=1e-5)
+        joint = torch.cat([stored[:, :i], new[:, i:i + 1], stored[:, i + 1:]], dim=1)
+        loop.append(critic(obs, joint, pos, h)[0][:, i])
+    (grad_loop,) = torch.autograd.grad(torch.stack(loop, dim=1).sum(), new)
+    assert torch.allclose(rows, torch.stack(loop, dim=1), atol=1e-5)
+    assert torch.allclose(grad_rows, grad_loop, atol=1e-5)
 
 
 def test_isolated_uav_acts_finitely_and_the_same_weights_serve_any_n():

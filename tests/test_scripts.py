@@ -53,7 +53,7 @@ def test_help_lists_every_field_with_its_docstring(algorithm):
 
 
 def test_checkpoint_holds_state_dicts_and_args(algorithm, trained_run):
-    saved = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=False)
+    saved = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
     assert saved["variant"] == algorithm
     assert saved["args"]["total_episodes"] == 32
     assert {"actor", "critic", "target_actor", "target_critic"} <= set(saved)
@@ -127,6 +127,29 @@ def test_unreadable_checkpoint_is_refused(algorithm, tmp_path, capsys):
     path.write_bytes(b"not a checkpoint")
     assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)) == 2
     assert "cannot read checkpoint" in capsys.readouterr().err
+
+
+class RunsACommand:
+    """A pickle that runs a shell command when it is loaded with weights_only=False."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.mark.parametrize("contents", ["code", "no args"])
+def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(contents, tmp_path, capsys):
+    """The loading block is shared (tests/test_variants.py), so maddpg.py stands for all four scripts."""
+    marker, path = tmp_path / "the command ran", tmp_path / "evil.pt"
+    payload = {"variant": "maddpg", "args": {"num_agents": 3, "x": RunsACommand(marker)}}
+    torch.save(payload if contents == "code" else {"variant": "maddpg"}, path)
+    assert run_in_process("maddpg", "--eval-only", "--checkpoint", str(path), "--output-dir",
+                          str(tmp_path / "out")) == 2
+    err = capsys.readouterr().err
+    assert not marker.exists() and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert ("cannot read checkpoint" if contents == "code" else "is not a checkpoint written by") in err
 
 
 def stop_training(algorithm, tmp_path, stop, **popen):
