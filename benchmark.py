@@ -1,19 +1,20 @@
-"""Reproduce the paper's experiments on this world: Table 1's rows over seeds and UAV counts, then plots and a table.
+"""Reproduce the paper's experiments on this world: Table 1's rows over seeds and UAV counts, then
+plots and a table.
 
 Each run is one of the scripts, called with its normal command line, in a subprocess of its own:
 
     python benchmark.py                                # every Table 1 row, seeds 1 2 3, on 3 UAVs
-    python benchmark.py --results RESULTS.md           # the same, and the report of RESULTS.md with its plots
+    python benchmark.py --results RESULTS.md           # the same, and RESULTS.md with its plots
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
-    python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1 2 3 on 3 UAVs, seed 1 on 6 and 9
-    python benchmark.py --quick                        # a tiny sweep: the whole pipeline in a couple of minutes
-    python benchmark.py --print-commands > jobs.txt    # one command per run, for a Slurm array or GNU parallel
-    python benchmark.py --re-evaluate --results RESULTS.md  # the finished runs' models evaluated again, no training
-    python benchmark.py --update-cost --num-agents 3 6 9    # what one update round costs, each script, no training
+    python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1-3 on 3 UAVs, 1 on 6 and 9
+    python benchmark.py --quick                        # a tiny sweep: the pipeline in two minutes
+    python benchmark.py --print-commands > jobs.txt    # a command per run: Slurm, GNU parallel
+    python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
+    python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
 
-A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run that fails is
-reported with its log and the others go on. A run in progress in another sweep on this machine is left to it.
-Plots and the table are made from whatever runs have finished.
+A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run
+that fails is reported with its log and the others go on. A run in progress in another sweep on this
+machine is left to it. Plots and the table are made from whatever runs have finished.
 """
 
 import argparse
@@ -47,10 +48,25 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
     "GT on actor": ("graph_transformer_maddpg", ["--no-critic-transformer", *ZERO_SHOT]),
     "GT on critic and actor": ("graph_transformer_maddpg", ZERO_SHOT),
 }
-QUICK = ["--total-episodes", "64", "--learning-starts", "256", "--batch-size", "64", "--buffer-size", "2000",
-         "--update-every", "50", "--eval-episodes", "4", "--eval-max-steps", "20"]
+QUICK = [
+    "--total-episodes",
+    "64",
+    "--learning-starts",
+    "256",
+    "--batch-size",
+    "64",
+    "--buffer-size",
+    "2000",
+    "--update-every",
+    "50",
+    "--eval-episodes",
+    "4",
+    "--eval-max-steps",
+    "20",
+]
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""
-PAPER_TABLE_1 = {  # Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
+# Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
+PAPER_TABLE_1 = {
     "MADDPG": ("-0.775", "400 / 1000+ / 1000+", "0.225"),
     "RMADDPG": ("3.318", "300 / 600 / 900", "2.236"),
     "Graph": ("-2.186", "500 / 1000+ / 1000+", "14.082"),
@@ -60,7 +76,9 @@ PAPER_TABLE_1 = {  # Wei et al. 2023, Table 1, on their closed simulator: reward
 }
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
-READING_MARK = "<!-- Below this line the file is written by hand; benchmark.py --results keeps it. -->"
+READING_MARK = (
+    "<!-- Below this line the file is written by hand; benchmark.py --results keeps it. -->"
+)
 FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
     "curves_rnn_graph_gt.png": ["RMADDPG", "Graph", "GT on critic and actor"],
     "curves_gt_placement.png": ["GT on actor", "GT on critic", "GT on critic and actor"],
@@ -69,7 +87,8 @@ FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
 
 
 def evaluation_budget(args):
-    """(episodes, steps) of the scripts' evaluation: theirs by default, the quick budget's with --quick."""
+    """(episodes, steps) of the scripts' evaluation: theirs by default, the quick budget's with
+    --quick."""
     return (4, 20) if args.quick else (100, 100)
 
 
@@ -84,20 +103,37 @@ def run_folder(args, variant, num_agents, seed):
 def default_episodes(script):
     """The script's own default of Args.total_episodes, read from its source (sized for 3 UAVs)."""
     with open(os.path.join(ROOT, f"{script}.py")) as f:
-        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    return next(ast.literal_eval(a.value) for a in body
-                if isinstance(a, ast.AnnAssign) and a.target.id == "total_episodes")
+        body = next(
+            n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args"
+        ).body
+    return next(
+        ast.literal_eval(a.value)
+        for a in body
+        if isinstance(a, ast.AnnAssign) and a.target.id == "total_episodes"
+    )
 
 
 def command(args, variant, num_agents, seed, python=sys.executable):
     script, flags = VARIANTS[variant]
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
-        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is not much longer
+        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
+        # not much longer
         flags = [*flags, "--total-episodes", str(default_episodes(script) * 3 // num_agents)]
-    return [python, f"{script}.py", *flags, "--num-agents", str(num_agents), "--seed", str(seed),
-            "--exp-name", slug(variant), "--output-dir", run_folder(args, variant, num_agents, seed),
-            *(QUICK if args.quick else [])]
+    return [
+        python,
+        f"{script}.py",
+        *flags,
+        "--num-agents",
+        str(num_agents),
+        "--seed",
+        str(seed),
+        "--exp-name",
+        slug(variant),
+        "--output-dir",
+        run_folder(args, variant, num_agents, seed),
+        *(QUICK if args.quick else []),
+    ]
 
 
 def finished(folder):
@@ -107,9 +143,11 @@ def finished(folder):
 
 
 def running_elsewhere(folder):
-    """True while the run in this folder is alive in another sweep: its marker names a live PID on this machine.
+    """True while the run in this folder is alive in another sweep: its marker names a live PID on
+    this machine.
 
-    A marker written on another machine counts as alive, since its PID cannot be checked from here."""
+    A marker written on another machine counts as alive, since its PID cannot be checked from here.
+    """
     try:
         with open(os.path.join(folder, RUNNING)) as f:
             host, pid = f.read().split()
@@ -121,14 +159,17 @@ def running_elsewhere(folder):
 
 
 def run(args, variant, num_agents, seed):
-    """The run's exit code, or None when it finished or started in another sweep since this one began."""
+    """The run's exit code, or None when it finished or started in another sweep since this one
+    began."""
     folder = run_folder(args, variant, num_agents, seed)
     if finished(folder) or running_elsewhere(folder):
         return variant, num_agents, seed, None
     os.makedirs(folder, exist_ok=True)
     marker = os.path.join(folder, RUNNING)
     with open(os.path.join(folder, "log.txt"), "w") as log:
-        process = subprocess.Popen(command(args, variant, num_agents, seed), cwd=ROOT, stdout=log, stderr=log)
+        process = subprocess.Popen(
+            command(args, variant, num_agents, seed), cwd=ROOT, stdout=log, stderr=log
+        )
         with open(marker, "w") as f:  # the child's PID: it outlives a sweep that was killed
             f.write(f"{platform.node()} {process.pid}\n")
         code = process.wait()
@@ -137,15 +178,29 @@ def run(args, variant, num_agents, seed):
 
 
 def re_evaluate(args, variant, num_agents, seed):
-    """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put the new
-    eval.json in the run's folder. The file keeps the training's time, which the report gives as when it finished."""
+    """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put
+    the new eval.json in the run's folder. The file keeps the training's time, which the report
+    gives as when it finished.
+    """
     log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
     folder = finished(run_folder(args, variant, num_agents, seed))  # main passes finished runs only
     evaluation = os.path.join(folder, "eval.json")
     with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
         checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
-        code = subprocess.call([sys.executable, f"{VARIANTS[variant][0]}.py", "--eval-only", "--checkpoint",
-                                checkpoint, "--output-dir", scratch], cwd=ROOT, stdout=log, stderr=log)
+        code = subprocess.call(
+            [
+                sys.executable,
+                f"{VARIANTS[variant][0]}.py",
+                "--eval-only",
+                "--checkpoint",
+                checkpoint,
+                "--output-dir",
+                scratch,
+            ],
+            cwd=ROOT,
+            stdout=log,
+            stderr=log,
+        )
         if code == 0:
             trained_at = os.path.getmtime(evaluation)
             os.replace(glob.glob(os.path.join(scratch, "*", "eval.json"))[0], evaluation)
@@ -158,10 +213,14 @@ def in_parallel(args, job, plan, what):
     failed = []
     with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(job, args, *p) for p in plan]
-        for done in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run", desc=what):
+        for done in tqdm(
+            concurrent.futures.as_completed(jobs), total=len(jobs), unit="run", desc=what
+        ):
             variant, num_agents, seed, code, log = done.result()
             if code:
-                failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, log in {log}")
+                failed.append(
+                    f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, log in {log}"
+                )
     for line in failed:
         print(f"failed: {line}")
     return failed
@@ -173,8 +232,11 @@ def sweep(args, plan):
     todo = [p for p in todo if p not in elsewhere]
     workers = f"{args.workers} worker" + "s" * (args.workers > 1)
     running = f"{len(elsewhere)} running in another sweep, " if elsewhere else ""
-    print(f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, {running}{len(todo)} to run "
-          f"on {workers}")
+    print(
+        f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, "
+        f"{running}{len(todo)} to run "
+        f"on {workers}"
+    )
     for p in elsewhere:
         marker = os.path.join(run_folder(args, *p), RUNNING)
         print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
@@ -187,41 +249,74 @@ COST_ROWS = {  # each script at its defaults, and the paper's Eq. (8) actor loss
     "rmaddpg.py": ("rmaddpg", []),
     "graph_maddpg.py": ("graph_maddpg", []),
     "graph_transformer_maddpg.py": ("graph_transformer_maddpg", []),
-    "graph_transformer_maddpg.py --no-centralised-gradient": ("graph_transformer_maddpg",
-                                                              ["--no-centralised-gradient"]),
+    "graph_transformer_maddpg.py --no-centralised-gradient": (
+        "graph_transformer_maddpg",
+        ["--no-centralised-gradient"],
+    ),
 }
 COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 4, 4
-"""progress.csv rows (one per batch of episodes of all env copies) timed before and after learning starts"""
+"""progress.csv rows (one per batch of episodes of all env copies) timed before and after learning
+starts"""
 
 
 def update_cost(script, flags, num_agents, folder):
-    """(ms per update round, env-steps/s of acting alone) of a script, read off its own progress.csv.
+    """(ms per update round, env-steps/s of acting alone) of a script, read off its own
+    progress.csv.
 
-    The script runs with its defaults, except that learning starts after COST_ROWS_OF_ACTING + 1 batches of
-    episodes: the rows before time acting alone, the rows after time acting plus a known number of rounds."""
-    with open(os.path.join(ROOT, f"{script}.py")) as f:  # the defaults that size a row: its env steps
-        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    defaults = {a.target.id: ast.literal_eval(a.value) for a in body if isinstance(a, ast.AnnAssign)
-                and a.target.id in ("num_envs", "max_steps", "update_every", "batch_size")}
+    The script runs with its defaults, except that learning starts after COST_ROWS_OF_ACTING + 1
+    batches of episodes: the rows before time acting alone, the rows after time acting plus a known
+    number of rounds.
+    """
+    # the defaults that size a row: its env steps
+    with open(os.path.join(ROOT, f"{script}.py")) as f:
+        body = next(
+            n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args"
+        ).body
+    defaults = {
+        a.target.id: ast.literal_eval(a.value)
+        for a in body
+        if isinstance(a, ast.AnnAssign)
+        and a.target.id in ("num_envs", "max_steps", "update_every", "batch_size")
+    }
     steps_per_row = defaults["num_envs"] * defaults["max_steps"]
     acting_rows = max(COST_ROWS_OF_ACTING + 1, -(-defaults["batch_size"] // steps_per_row))
     rows = acting_rows + 1 + COST_ROWS_OF_UPDATES  # the first row with updates only warms them up
-    cmd = [sys.executable, f"{script}.py", *flags, "--num-agents", str(num_agents), "--total-episodes",
-           str(rows * defaults["num_envs"]), "--learning-starts", str(acting_rows * steps_per_row),
-           "--eval-episodes", "1", "--eval-max-steps", "2", "--output-dir", folder]
+    cmd = [
+        sys.executable,
+        f"{script}.py",
+        *flags,
+        "--num-agents",
+        str(num_agents),
+        "--total-episodes",
+        str(rows * defaults["num_envs"]),
+        "--learning-starts",
+        str(acting_rows * steps_per_row),
+        "--eval-episodes",
+        "1",
+        "--eval-max-steps",
+        "2",
+        "--output-dir",
+        folder,
+    ]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     with open(glob.glob(os.path.join(folder, "*", "progress.csv"))[0]) as f:
-        wall = np.diff([0.0] + [float(r["wall_time"]) for r in csv.DictReader(f)])  # seconds per row
+        # seconds per row
+        wall = np.diff([0.0] + [float(r["wall_time"]) for r in csv.DictReader(f)])
     acting = float(np.median(wall[1:acting_rows]))  # the first row pays torch's first calls
-    with_updates = float(np.median(wall[acting_rows + 1:]))
+    with_updates = float(np.median(wall[acting_rows + 1 :]))
     rounds_per_row = steps_per_row / defaults["update_every"]
     return 1000 * (with_updates - acting) / rounds_per_row, steps_per_row / acting
 
 
 def cost_table(args):
-    """The update-round cost of every script at every --num-agents, one run at a time, as a markdown table."""
-    lines = ["| script | " + " | ".join(f"N = {n}: ms per round, env-steps/s acting" for n in args.num_agents)
-             + " |", "|---|" + "---|" * len(args.num_agents)]
+    """The update-round cost of every script at every --num-agents, one run at a time, as a markdown
+    table."""
+    lines = [
+        "| script | "
+        + " | ".join(f"N = {n}: ms per round, env-steps/s acting" for n in args.num_agents)
+        + " |",
+        "|---|" + "---|" * len(args.num_agents),
+    ]
     with tempfile.TemporaryDirectory() as scratch:
         for name, (script, flags) in tqdm(COST_ROWS.items(), unit="script", desc="update cost"):
             cells = []
@@ -248,83 +343,140 @@ def load_runs(args, variant, num_agents, seeds):
     for seed in seeds:
         folder = finished(run_folder(args, variant, num_agents, seed))
         if folder:
-            with open(os.path.join(folder, "eval.json")) as f, open(os.path.join(folder, "progress.csv")) as g:
+            with open(os.path.join(folder, "eval.json")) as f, open(
+                os.path.join(folder, "progress.csv")
+            ) as g:
                 runs.append((json.load(f), list(csv.DictReader(g))[-1]))
     return runs
 
 
 def evaluations_at(args, variant, num_agents, seeds):
-    """Evaluations at N: of the runs trained on N, and zero-shot of the runs trained on 3 (the graph rows)."""
+    """Evaluations at N: of the runs trained on N, and zero-shot of the runs trained on 3 (the graph
+    rows)."""
     trained = [e for e, _ in load_runs(args, variant, num_agents, seeds)]
-    zero_shot = [e["by_num_agents"][str(num_agents)] for e, _ in load_runs(args, variant, 3, seeds)
-                 if str(num_agents) in e.get("by_num_agents", {})]
+    zero_shot = [
+        e["by_num_agents"][str(num_agents)]
+        for e, _ in load_runs(args, variant, 3, seeds)
+        if str(num_agents) in e.get("by_num_agents", {})
+    ]
     return trained, zero_shot
 
 
 def steps_cell(evaluations, score=False):
-    """Mean ± std over seeds of the steps to reach the goal, with the success fraction (and the normalised score)."""
+    """Mean ± std over seeds of the steps to reach the goal, with the success fraction (and the
+    normalised score)."""
     if not evaluations:
         return "-"
     steps = mean_std([e["steps_to_goal_mean"] for e in evaluations], 1)
     cell = f"{steps} ({np.mean([e['success_rate'] for e in evaluations]):.2f})"
-    return cell + f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}" if score else cell
+    return (
+        cell + f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}"
+        if score
+        else cell
+    )
 
 
 def end_cell(evaluations):
-    """Where the UAVs are at the last evaluation step: each target's distance to its nearest UAV, and UAV speed
-    (a policy that circles its targets shows a gap above the goal radius, 0.1, at a speed well above 0)."""
-    gaps, speeds = ([e.get(key) for e in evaluations] for key in ("target_gap_at_end", "speed_at_end"))
+    """Where the UAVs are at the last evaluation step: each target's distance to its nearest UAV,
+    and UAV speed (a policy that circles its targets shows a gap above the goal radius, 0.1, at a
+    speed well above 0).
+    """
+    gaps, speeds = (
+        [e.get(key) for e in evaluations] for key in ("target_gap_at_end", "speed_at_end")
+    )
     return "-" if not gaps or None in gaps else f"{mean_std(gaps, 3)}, {mean_std(speeds, 3)}"
 
 
 def table(args, variants, seeds):
-    head = ("| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | N = 6, and score | "
-            "N = 9, and score | score (N = 3) | at the end, N = 3: target gap, speed | decision ms | training s | "
-            "env-steps/s |")
+    head = (
+        "| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | "
+        "N = 6, and score | N = 9, and score | score (N = 3) | "
+        "at the end, N = 3: target gap, speed | decision ms | training s | "
+        "env-steps/s |"
+    )
     lines = [head, "|" + "---|" * 10]
     for variant in variants:
         at_three = load_runs(args, variant, 3, seeds)
         evaluations = [e for e, _ in at_three]
-        returns = " / ".join(mean_std([e["return_per_agent"][i] for e in evaluations], 1) for i in range(3)) \
-            if evaluations else "-"
+        returns = (
+            " / ".join(
+                mean_std([e["return_per_agent"][i] for e in evaluations], 1) for i in range(3)
+            )
+            if evaluations
+            else "-"
+        )
         cells = [variant, returns, steps_cell(evaluations)]
         for n in (6, 9):
             trained, zero_shot = evaluations_at(args, variant, n, seeds)
             parts = [steps_cell(trained, score=True)] if trained else []
             parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
             cells.append("; ".join(parts) or "-")
-        cells += [mean_std([e["normalized_score"] for e in evaluations], 3), end_cell(evaluations),
-                  mean_std([e["decision_ms"] for e in evaluations], 3),
-                  mean_std([float(row["wall_time"]) for _, row in at_three], 0),
-                  mean_std([float(row["sps"]) for _, row in at_three], 0)]
+        cells += [
+            mean_std([e["normalized_score"] for e in evaluations], 3),
+            end_cell(evaluations),
+            mean_std([e["decision_ms"] for e in evaluations], 3),
+            mean_std([float(row["wall_time"]) for _, row in at_three], 0),
+            mean_std([float(row["sps"]) for _, row in at_three], 0),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     episodes, max_steps = evaluation_budget(args)
     for name in ("oracle", "random"):
-        base = {n: env_wargame.baselines(n, episodes=episodes, max_steps=max_steps)[name] for n in (3, 6, 9)}
+        base = {
+            n: env_wargame.baselines(n, episodes=episodes, max_steps=max_steps)[name]
+            for n in (3, 6, 9)
+        }
         returns = " / ".join(f"{r:.1f}" for r in base[3]["return_per_agent"])
         steps = [steps_cell([base[n]]) for n in (3, 6, 9)]
         score = 1.0 if name == "oracle" else 0.0  # the two ends of the normalised scale
-        lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | {end_cell([base[3]])} | - | - | - |")
+        lines.append(
+            f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | {end_cell([base[3]])} "
+            "| - | - | - |"
+        )
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------- the paper's claims
-CLAIMS = [  # (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse)
-    ("GT on critic and actor earns the most reward per agent", "reward", "GT on critic and actor",
-     ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
+# (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse)
+CLAIMS = [
+    (
+        "GT on critic and actor earns the most reward per agent",
+        "reward",
+        "GT on critic and actor",
+        ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"],
+    ),
     ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"]),
     ("MADDPG earns more than the graph convolution alone", "reward", "MADDPG", ["Graph"]),
-    ("GT on critic and actor earns more than on either alone", "reward", "GT on critic and actor",
-     ["GT on actor", "GT on critic"]),
+    (
+        "GT on critic and actor earns more than on either alone",
+        "reward",
+        "GT on critic and actor",
+        ["GT on actor", "GT on critic"],
+    ),
     ("GT on actor earns more than GT on critic", "reward", "GT on actor", ["GT on critic"]),
-    ("GT on critic and actor reaches the goal in the fewest steps, N = 3", "steps at 3", "GT on critic and actor",
-     ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]),
-    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 6", "steps at 6",
-     "GT on critic and actor", ["MADDPG", "RMADDPG"]),
-    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9", "steps at 9",
-     "GT on critic and actor", ["MADDPG", "RMADDPG"]),
-    ("MADDPG takes the least time per decision", "decision ms", "MADDPG",
-     ["RMADDPG", "Graph", "GT on critic", "GT on actor", "GT on critic and actor"]),
+    (
+        "GT on critic and actor reaches the goal in the fewest steps, N = 3",
+        "steps at 3",
+        "GT on critic and actor",
+        ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"],
+    ),
+    (
+        "GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 6",
+        "steps at 6",
+        "GT on critic and actor",
+        ["MADDPG", "RMADDPG"],
+    ),
+    (
+        "GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9",
+        "steps at 9",
+        "GT on critic and actor",
+        ["MADDPG", "RMADDPG"],
+    ),
+    (
+        "MADDPG takes the least time per decision",
+        "decision ms",
+        "MADDPG",
+        ["RMADDPG", "Graph", "GT on critic", "GT on actor", "GT on critic and actor"],
+    ),
 ]
 METRICS = {  # what a claim compares: its label in the report, and whether higher is better
     "reward": ("return per agent", True),
@@ -336,46 +488,68 @@ METRICS = {  # what a claim compares: its label in the report, and whether highe
 
 
 def metric_values(args, variant, seeds, metric):
-    """One value per finished seed, and " (zero-shot)" where N = 6 or 9 comes from the networks trained on 3."""
+    """One value per finished seed, and " (zero-shot)" where N = 6 or 9 comes from the networks
+    trained on 3."""
     horizon = evaluation_budget(args)[1]
 
     def steps(e):  # a failed episode counts as the whole horizon, as the paper's "1000+"
-        return e["success_rate"] * (e["steps_to_goal_mean"] or 0.0) + (1 - e["success_rate"]) * horizon
+        return (
+            e["success_rate"] * (e["steps_to_goal_mean"] or 0.0) + (1 - e["success_rate"]) * horizon
+        )
 
     if metric in ("steps at 6", "steps at 9"):
         trained, zero_shot = evaluations_at(args, variant, int(metric[-1]), seeds)
-        return ([steps(e) for e in trained], "") if trained else ([steps(e) for e in zero_shot], " (zero-shot)")
-    values = {"reward": lambda e: float(np.mean(e["return_per_agent"])), "steps at 3": steps,
-              "decision ms": lambda e: e["decision_ms"]}[metric]
+        return (
+            ([steps(e) for e in trained], "")
+            if trained
+            else ([steps(e) for e in zero_shot], " (zero-shot)")
+        )
+    values = {
+        "reward": lambda e: float(np.mean(e["return_per_agent"])),
+        "steps at 3": steps,
+        "decision ms": lambda e: e["decision_ms"],
+    }[metric]
     return [values(e) for e, _ in load_runs(args, variant, 3, seeds)], ""
 
 
 def verdict(better, others, higher_is_better):
-    """Whether the values (one per seed) of the row said to be better beat every other row's, on the means, and
-    whether each gap is wider than the sum of the two std (else "within the seeds' spread")."""
+    """Whether the values (one per seed) of the row said to be better beat every other row's, on the
+    means, and whether each gap is wider than the sum of the two std (else "within the seeds'
+    spread")."""
     sign = 1 if higher_is_better else -1
     gaps = [(sign * (np.mean(better) - np.mean(o)), np.std(better) + np.std(o)) for o in others]
     holds = all(gap > 0 for gap, _ in gaps)
     if min(len(better), *map(len, others)) < 2:
-        return ("holds" if holds else "does not hold") + ", on one seed"  # no spread to weigh the gap against
-    clear = all(gap > width for gap, width in gaps) if holds else any(-gap > width for gap, width in gaps)
+        # no spread to weigh the gap against
+        return ("holds" if holds else "does not hold") + ", on one seed"
+    clear = (
+        all(gap > width for gap, width in gaps)
+        if holds
+        else any(-gap > width for gap, width in gaps)
+    )
     return ("holds" if holds else "does not hold") + ("" if clear else ", within the seeds' spread")
 
 
 def check_claims(args, seeds):
-    """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its verdict."""
+    """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its
+    verdict."""
     lines = ["| the paper's claim | here: mean ± std over seeds | verdict |", "|---|---|---|"]
     horizon = evaluation_budget(args)[1]
     for claim, metric, better, worse in CLAIMS:
         measured = {row: metric_values(args, row, seeds, metric) for row in [better, *worse]}
         measured = {row: (values, note) for row, (values, note) in measured.items() if values}
         label, higher_is_better = METRICS[metric]
-        evidence = f"{label}: " + "; ".join(f"{row} {mean_std(values, 3 if metric == 'decision ms' else 1)}{note}"
-                                            for row, (values, note) in measured.items())
+        evidence = f"{label}: " + "; ".join(
+            f"{row} {mean_std(values, 3 if metric == 'decision ms' else 1)}{note}"
+            for row, (values, note) in measured.items()
+        )
         if better not in measured or len(measured) < 2:
             result = "not measured"
-        elif metric.startswith("steps") and all(v == horizon for values, _ in measured.values() for v in values):
-            result = "not decided: no episode of any row reached the goal"  # a tie at the horizon says nothing
+        elif metric.startswith("steps") and all(
+            v == horizon for values, _ in measured.values() for v in values
+        ):
+            # a tie at the horizon says nothing
+            result = "not decided: no episode of any row reached the goal"
         else:
             others = [values for row, (values, _) in measured.items() if row != better]
             result = verdict(measured[better][0], others, higher_is_better)
@@ -389,13 +563,18 @@ def machine():
     cpu = platform.processor() or platform.machine()
     if os.path.exists("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    versions = ", ".join(f"{p} {importlib.metadata.version(p)}" for p in ("torch", "numpy", "pymunk"))
+            cpu = next(
+                (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu
+            )
+    versions = ", ".join(
+        f"{p} {importlib.metadata.version(p)}" for p in ("torch", "numpy", "pymunk")
+    )
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {versions}"
 
 
 def write_results(args, plan, text, argv):
-    """The report: how it was made, this world's Table 1, the paper's, its claims checked, the curves."""
+    """The report: how it was made, this world's Table 1, the paper's, its claims checked, the
+    curves."""
     folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results")
     os.makedirs(folder, exist_ok=True)
     plots = [name for name in FIGURES if os.path.exists(os.path.join(args.output_dir, name))]
@@ -403,26 +582,39 @@ def write_results(args, plan, text, argv):
         shutil.copy(os.path.join(args.output_dir, name), os.path.join(folder, name))
     done = [finished(run_folder(args, *p)) for p in plan]
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
-    when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M") for t in times]
+    when = [
+        datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
+        for t in times
+    ]
     episodes, horizon = evaluation_budget(args)
-    paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |" for row, (reward, steps, ms) in PAPER_TABLE_1.items())
+    paper = "\n".join(
+        f"| {row} | {reward} | {steps} | {ms} |"
+        for row, (reward, steps, ms) in PAPER_TABLE_1.items()
+    )
     kept = "## Reading\n\nNot written yet for this sweep.\n"
-    scale_seeds = args.seeds[:args.seeds_at_scale]
-    scale_note = f" The runs trained on more than 3 UAVs are of seed {', '.join(map(str, scale_seeds))} only " \
-        "(`--seeds-at-scale`)." if scale_seeds != args.seeds and set(args.num_agents) != {3} else ""
+    scale_seeds = args.seeds[: args.seeds_at_scale]
+    scale_note = (
+        f" The runs trained on more than 3 UAVs are of seed {', '.join(map(str, scale_seeds))} "
+        "only "
+        "(`--seeds-at-scale`)."
+        if scale_seeds != args.seeds and set(args.num_agents) != {3}
+        else ""
+    )
     if os.path.exists(args.results):
         with open(args.results) as f:
             kept = f.read().partition(READING_MARK + "\n")[2] or kept
     report = f"""# Results: the paper's Table 1 and Figures 4-5 on this world
 
 Written by `python benchmark.py {shlex.join(argv)}` from {len(times)} of {len(plan)} planned runs
-{f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, each run on one thread.
+{f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, one thread
+each.
 
-Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon} steps on
-`EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The reward is shared, so the
-three "return per agent" figures are the same team return. Steps to goal are over the episodes that covered every
-target, followed by the fraction of episodes that did. At N = 6 and 9, "zero-shot" marks a graph network trained on
-3 UAVs and run on more. The score is `(R - R_random) / (R_oracle - R_random)` against the baselines at that
+Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon}
+steps on `EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The
+reward is shared, so the three "return per agent" figures are the same team return. Steps to goal
+are over the episodes that covered every target, followed by the fraction of episodes that did. At
+N = 6 and 9, "zero-shot" marks a graph network trained on 3 UAVs and run on more. The score is
+`(R - R_random) / (R_oracle - R_random)` against the baselines at that
 N.{scale_note}
 
 ## Table 1 on this world
@@ -431,7 +623,8 @@ N.{scale_note}
 
 ## Table 1 of the paper (Wei et al. 2023, their closed simulator)
 
-Average reward per agent, average steps to reach the goal at 3 / 6 / 9 agents, decision time per step in ms.
+Average reward per agent, average steps to reach the goal at 3 / 6 / 9 agents, decision time per
+step in ms.
 Their world and reward scale differ from this one, so only orderings compare.
 
 | row | reward per agent | steps to goal, N = 3 / 6 / 9 | decision ms |
@@ -440,13 +633,14 @@ Their world and reward scale differ from this one, so only orderings compare.
 
 ## The paper's claims, checked on this world
 
-Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon} steps, as the paper's
-"1000+" does, so rows that all fail tie at the horizon ("not decided"). "Within the seeds' spread": the gap
+Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon}
+steps, as the paper's "1000+" does, so rows that all fail tie at the horizon ("not decided").
+"Within the seeds' spread": the gap
 between the means is smaller than the sum of their std.
 
 {check_claims(args, args.seeds)}
 
-## Curves (Figures 4-5 of the paper): team return of the training episodes, mean ± std over seeds, N = 3
+## Curves (Figures 4-5 of the paper): training team return, mean ± std over seeds, N = 3
 
 {chr(10).join(f"![{name}](results/{name})" for name in plots)}
 
@@ -471,8 +665,12 @@ def plot_curves(args, seeds, path, variants):
             if folder:
                 with open(os.path.join(folder, "progress.csv")) as f:
                     rows = list(csv.DictReader(f))
-                curves.append((np.array([float(r["episode"]) for r in rows]),
-                               np.array([float(r["team_return"]) for r in rows])))
+                curves.append(
+                    (
+                        np.array([float(r["episode"]) for r in rows]),
+                        np.array([float(r["team_return"]) for r in rows]),
+                    )
+                )
         if not curves:
             continue
         grid = np.linspace(0, min(x[-1] for x, _ in curves), 100)
@@ -498,31 +696,65 @@ def positive(text):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="ROW",
-                        help=f"rows of Table 1 to run, of: {', '.join(VARIANTS)}")
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(VARIANTS),
+        choices=list(VARIANTS),
+        metavar="ROW",
+        help=f"rows of Table 1 to run, of: {', '.join(VARIANTS)}",
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
-    parser.add_argument("--num-agents", nargs="+", type=positive, default=[3], help="UAV counts to train on")
-    parser.add_argument("--seeds-at-scale", type=positive, metavar="K",
-                        help="train only the first K seeds on UAV counts other than 3 (default: every seed)")
-    parser.add_argument("--workers", type=positive, default=os.cpu_count(), help="runs side by side (one core each)")
-    parser.add_argument("--output-dir", default="benchmark", help="runs, plots and the table go here")
-    parser.add_argument("--quick", action="store_true", help="a tiny budget per run: the pipeline, not results")
-    parser.add_argument("--print-commands", action="store_true", help="print one command line per run and stop")
-    parser.add_argument("--report-only", action="store_true",
-                        help="run nothing: curves, table and report from the runs finished so far (or on a cluster)")
-    parser.add_argument("--re-evaluate", action="store_true",
-                        help="train nothing: evaluate each finished run's model.pt again with the scripts as they "
-                             "are now (new eval.json fields), then curves, table and report")
-    parser.add_argument("--update-cost", action="store_true",
-                        help="train nothing: time one update round and acting alone for each script at each "
-                             "--num-agents, one after the other, and print the table")
-    parser.add_argument("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
+    parser.add_argument(
+        "--num-agents", nargs="+", type=positive, default=[3], help="UAV counts to train on"
+    )
+    parser.add_argument(
+        "--seeds-at-scale",
+        type=positive,
+        metavar="K",
+        help="train only the first K seeds on UAV counts other than 3 (default: every seed)",
+    )
+    parser.add_argument(
+        "--workers", type=positive, default=os.cpu_count(), help="runs side by side (one core each)"
+    )
+    parser.add_argument(
+        "--output-dir", default="benchmark", help="runs, plots and the table go here"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="a tiny budget per run: the pipeline, not results"
+    )
+    parser.add_argument(
+        "--print-commands", action="store_true", help="print one command line per run and stop"
+    )
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: curves, table and report from the runs finished so far (or elsewhere)",
+    )
+    parser.add_argument(
+        "--re-evaluate",
+        action="store_true",
+        help="train nothing: evaluate each finished run's model.pt again with the scripts as they "
+        "are now (new eval.json fields), then curves, table and report",
+    )
+    parser.add_argument(
+        "--update-cost",
+        action="store_true",
+        help="train nothing: time one update round and acting alone for each script at each "
+        "--num-agents, one after the other, and print the table",
+    )
+    parser.add_argument(
+        "--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it"
+    )
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
-    # 3 UAVs first, then seed by seed, so that a sweep stopped half way has every row at its first seeds
+    # 3 UAVs first, then seed by seed, so that a sweep stopped half way has every row at its first
+    # seeds
     plan = [(v, n, s) for n in args.num_agents if n == 3 for s in args.seeds for v in args.variants]
-    seeds_at_scale = args.seeds[:args.seeds_at_scale]  # every seed when the flag is not given
-    plan += [(v, n, s) for s in seeds_at_scale for v in args.variants for n in args.num_agents if n != 3]
+    seeds_at_scale = args.seeds[: args.seeds_at_scale]  # every seed when the flag is not given
+    plan += [
+        (v, n, s) for s in seeds_at_scale for v in args.variants for n in args.num_agents if n != 3
+    ]
     if args.update_cost:
         print(cost_table(args))
         return 0
@@ -533,11 +765,18 @@ def main(argv=None):
     if args.report_only:
         failed = []
     elif args.re_evaluate:
-        failed = in_parallel(args, re_evaluate, [p for p in plan if finished(run_folder(args, *p))], "re-evaluate")
+        failed = in_parallel(
+            args, re_evaluate, [p for p in plan if finished(run_folder(args, *p))], "re-evaluate"
+        )
     else:
         failed = sweep(args, plan)
     for name, variants in FIGURES.items():
-        plot_curves(args, args.seeds, os.path.join(args.output_dir, name), [v for v in variants if v in args.variants])
+        plot_curves(
+            args,
+            args.seeds,
+            os.path.join(args.output_dir, name),
+            [v for v in variants if v in args.variants],
+        )
     text = table(args, args.variants, args.seeds)
     with open(os.path.join(args.output_dir, "table.md"), "w") as f:
         f.write(text + "\n")

@@ -1,79 +1,69 @@
-"""Graph transformer MADDPG with RNN on the UAV/radar world: the method of Wei et al. (2023), Table 1's last rows.
+"""Graph transformer MADDPG with RNN on the UAV/radar world: Wei et al. (2023), Table 1's last rows.
 
-The UAVs form a graph (an edge when two are closer than comm_range); actor and critic are graph transformers
-(multi-head attention over edge features, Eq. 1-3, after Shi et al. 2020) carrying a GRU state p_i (Eq. 5),
-trained with the critic loss of Eq. (6)-(7) and the policy gradient of Eq. (8)-(9).
-One set of weights serves every UAV, so a network trained on 3 UAVs acts for 6 or 9 (--eval-num-agents 3 6 9).
-Per-agent tensors are [batch, num_agents, dim] throughout.
+Graph MADDPG whose actor and critic are graph transformers (multi-head attention with edge features,
+Eq. 1-3, after Shi et al. 2020) and a GRU state p_i (Eq. 5); one set of weights for all UAVs.
 """
 
 import argparse
-import ast
 import copy
-import csv
 import dataclasses
 import json
 import os
 import random
-import signal
+import re
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
-from tqdm import tqdm
 
 import env_wargame
-from env_wargame import WargameEnv
 
 VARIANT = "graph_transformer_maddpg"
-SIZE_AGNOSTIC = True
-"""whether one trained network can act for any number of UAVs (graph variants only)"""
+SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs (graph variants)
 
 
-@dataclass
+@dataclasses.dataclass
 class Args:
     # TRY NOT TO MODIFY: arguments every variant shares
     exp_name: str = VARIANT
-    """name of this experiment: the run folder is runs/<exp_name>__<seed>__<time>"""
+    """name of the experiment: its run folder is runs/<exp_name>__<seed>__<time>"""
     seed: int = 1
-    """seed of the training envs, torch and the replay sampling"""
+    """seed of the training envs, of torch and of the replay sampling"""
     torch_deterministic: bool = True
-    """use deterministic torch algorithms, so the same seed gives the same progress.csv"""
+    """deterministic torch algorithms: the same seed gives the same progress.csv"""
     cuda: bool = False
-    """train on a GPU when one is present (the CPU is the tested path)"""
+    """train on a GPU when there is one (the CPU is the tested path)"""
     threads: int = 1
-    """torch CPU threads: 1 is fastest for these small networks; run two seeds side by side to use two cores"""
+    """torch CPU threads (1 is fastest for these small networks: run two seeds to use two cores)"""
     output_dir: str = "runs"
     """folder that receives one sub-folder per run"""
     num_agents: int = 3
-    """number of UAVs (and of targets)"""
+    """number of UAVs, and of targets (the paper: 3, 6 and 9)"""
     num_envs: int = 32
-    """env copies stepped together; each copy stepping once is one env step (32 ran maddpg.py 15% faster than 16)"""
+    """env copies stepped together; one copy stepping once is one env step"""
     max_steps: int = 25
-    """training episode length in steps (the paper: 25); episodes are truncated, never terminated"""
+    """training episode length (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
-    """noise-free evaluation episodes on the fixed evaluation seed"""
+    """noise-free evaluation episodes, on the fixed evaluation seed"""
     eval_max_steps: int = 100
-    """evaluation episode length: longer than training so that the steps needed to reach the goal can be measured"""
-    eval_num_agents: tuple[int, ...] = ()
-    """other UAV counts to evaluate on, zero-shot (graph variants only: MADDPG's input size is fixed by N)"""
+    """evaluation episode length: longer than training's, to measure the steps to the goal"""
+    eval_num_agents: tuple[int, ...] = (6, 9) if SIZE_AGNOSTIC else ()
+    """other UAV counts to evaluate on, zero-shot (graph variants: MADDPG's input size is fixed)"""
     eval_only: bool = False
-    """skip training: evaluate the model in --checkpoint"""
+    """train nothing: evaluate the model in --checkpoint"""
     checkpoint: str = ""
     """a model.pt written by this script, for --eval-only"""
-    capture_gif: bool = False
-    """also write an animated GIF of the first evaluation episode next to trajectory.png (a few seconds more)"""
+    capture_gif: bool = True
+    """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 56_000  # 1.4M env steps: 23 CPU minutes
-    """training episodes, counted over all env copies (the paper: 25,000; 32,000 fit 15 minutes but scored 0.80)"""
+    total_episodes: int = 56_000
+    """training episodes over all env copies (the paper: 25,000; here 1.4M env steps, 11 CPU min)"""
     buffer_size: int = 200_000
-    """replay buffer capacity (the paper: 5e5 or 1e6); its GRU states go stale, as in rmaddpg.py: 2e5"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 256
-    """transitions per gradient step (the paper and MADDPG: 1024; 256 gave 3x the updates per second in a trial)"""
+    """transitions per gradient step (the paper and MADDPG: 1024)"""
     gamma: float = 0.95
     """discount factor (MADDPG: 0.95)"""
     tau: float = 0.01
@@ -81,226 +71,155 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01, at which an attention critic oscillated or stalled in two trials here)"""
+    """critic learning rate (the paper: 0.01)"""
     hidden_dim: int = 64
-    """width of the graph layers and GRU states of actor and critic (the paper: 16, at which UAVs circled targets)"""
+    """channels of the two graph layers and GRU states of actor and critic (the paper: 16)"""
     graph_taps: int = 3
-    """K, the taps of each graph filter: tap k hears the UAVs k hops away (tap 0: the UAV itself)"""
+    """K, the taps of each graph filter: tap k hears the UAVs k hops away, tap 0 the UAV itself"""
     heads: int = 4
-    """attention heads of each graph transformer layer, hidden_dim // heads channels each (the paper's 16)"""
+    """attention heads of each graph transformer layer, hidden_dim // heads channels each"""
     actor_transformer: bool = True
-    """attention in the actor (--no-actor-transformer: graph_maddpg's graph filters, the "GT on critic" row)"""
+    """attention in the actor (--no-actor-transformer: graph filters, Table 1's "GT on critic")"""
     critic_transformer: bool = True
-    """attention in the critic (--no-critic-transformer: graph filters, the "GT on actor" row)"""
+    """attention in the critic (--no-critic-transformer: graph filters, Table 1's "GT on actor")"""
     rnn: bool = True
     """carry the GRU states p_i through the episode (--no-rnn: zero them every step)"""
-    centralised_gradient: bool = False
-    """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)): one critic call instead of Eq. (8)'s N (as in FACMAC)"""
+    centralised_gradient: bool = True
+    """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)) in one critic call (FACMAC), not Eq. (8)'s N"""
     max_grad_norm: float = 0.5
     """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
-    """weight of the penalty on the actor's pre-tanh output, which keeps tanh from saturating (MADDPG: 1e-3)"""
+    """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     update_every: int = 100
-    """env steps between two update rounds (MADDPG: 100); a round updates every agent's critic and actor once"""
+    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
-    """std of the Gaussian exploration noise on actions at the start of training"""
+    """std of the Gaussian exploration noise at the start of training"""
     noise_end: float = 0.05
     """std of the exploration noise at the end of its linear decay"""
     noise_decay_fraction: float = 0.5
-    """fraction of the training episodes over which the noise decays from noise_start to noise_end"""
-
-
-# TRY NOT TO MODIFY: command-line parsing, built from the dataclass above
-def fail(message):
-    """Bad input ends the script with one sentence, never a traceback."""
-    print(f"{os.path.basename(sys.argv[0] or VARIANT + '.py')}: error: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
-def field_docs():
-    """The docstring under each Args field, read from this file, for --help."""
-    with open(__file__) as f:
-        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    return {a.target.id: b.value.value for a, b in zip(body, body[1:])
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
-
-
-def parse_args(argv=None):
-    """Args from the command line: --kebab-case flags, booleans as --flag / --no-flag."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], argument_default=argparse.SUPPRESS)
-    parser.error = fail
-    docs = field_docs()
-    for field in dataclasses.fields(Args):
-        flag, kind = "--" + field.name.replace("_", "-"), field.type
-        help_text = f"{docs.get(field.name, '')} (default: {field.default})".replace("%", "%%")  # argparse formats help
-        if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text)
-        elif kind == tuple[int, ...]:
-            parser.add_argument(flag, type=int, nargs="*", help=help_text)
-        else:
-            parser.add_argument(flag, type=kind, help=help_text)
-    given = as_fields(vars(parser.parse_args(argv)))  # only the flags the user typed
-    args = Args(**given)
-    if args.eval_only:
-        args = args_from_checkpoint(args, given)
-    check_args(args)
-    return args
-
-
-def as_fields(values):
-    """Values for Args fields; lists (from nargs or JSON) become the tuples the dataclass holds."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
-
-
-def check_args(args):
-    for field in dataclasses.fields(Args):
-        value = getattr(args, field.name)
-        if field.type is int and field.name != "seed" and value < 1:
-            fail(f"--{field.name.replace('_', '-')} must be a positive integer, got {value}")
-        if field.type is float and not value >= 0:
-            fail(f"--{field.name.replace('_', '-')} must be non-negative, got {value}")
-    if args.batch_size > args.buffer_size:
-        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
-    if args.learning_starts < args.batch_size:
-        fail(f"--learning-starts {args.learning_starts} must be at least --batch-size {args.batch_size}")
-    if not (0 < args.tau <= 1 and args.gamma <= 1):
-        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
-    if any(n < 1 for n in args.eval_num_agents):
-        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
-    if args.eval_num_agents and not SIZE_AGNOSTIC:
-        fail(f"{VARIANT}.py cannot evaluate on other UAV counts: its networks' input size is fixed by --num-agents")
-
-
-def args_from_checkpoint(args, given):
-    """--eval-only: the checkpoint's arguments, overridden by the flags typed on the command line."""
-    if not args.checkpoint:
-        fail("--eval-only needs --checkpoint PATH, a model.pt written by this script")
-    saved = load_checkpoint(args.checkpoint)
-    known = {f.name for f in dataclasses.fields(Args)}
-    merged = {**{k: v for k, v in as_fields(saved["args"]).items() if k in known}, **given}
-    if not SIZE_AGNOSTIC and merged.get("num_agents") != saved["args"]["num_agents"]:
-        fail(f"{args.checkpoint} was trained with {saved['args']['num_agents']} UAVs and {VARIANT}.py can only act "
-             f"for that many (graph_maddpg.py can act for any number)")
-    return Args(**merged)
-
-
-def load_checkpoint(path):
-    if not os.path.isfile(path):
-        fail(f"checkpoint {path} does not exist")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data: no code runs
-    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
-        fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
-    if not (isinstance(saved, dict) and "variant" in saved and isinstance(saved.get("args"), dict)
-            and "num_agents" in saved["args"]):
-        fail(f"{path} is not a checkpoint written by these scripts")
-    if saved["variant"] != VARIANT:
-        fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: evaluate it with that script")
-    return saved
+    """fraction of the training episodes over which the noise decays"""
 
 
 # ALGO LOGIC: networks
 class GraphFilter(nn.Module):
-    """Y = sum_{k=0}^{K-1} S^k X H_k (Gama et al.): [batch, N, in] -> [batch, N, out], one weight set for all nodes."""
+    """Y = sum_{k<K} S^k X H_k (Gama et al.): [..., N, in] -> [..., N, out], the same for all."""
 
     def __init__(self, in_dim, out_dim, taps):
         super().__init__()
         self.taps = nn.ModuleList(nn.Linear(in_dim, out_dim, bias=k == 0) for k in range(taps))
 
     def forward(self, x, graph):
-        out = self.taps[0](x)  # k = 0: the node's own features, so an isolated UAV still acts on what it sees
+        out = self.taps[0](x)  # k = 0: the node's own features: an isolated UAV still acts
         for tap in self.taps[1:]:
-            x = graph["S"] @ x  # one hop further: S [batch, N, N] @ X [batch, N, F], dense, no graph library
+            x = graph["S"] @ x  # one hop further: S [..., N, N] @ X [..., N, F], dense
             out = out + tap(x)
         return out
 
 
 class GraphAttention(nn.Module):
-    """Multi-head attention of each UAV over itself and its neighbours, with edge features: Eq. (1)-(3)."""
+    """Multi-head attention of each UAV over itself and its neighbours, with edges: Eq. (1)-(3)."""
 
     def __init__(self, in_dim, out_dim, heads):
         super().__init__()
         self.heads, self.dim = heads, max(1, out_dim // heads)
-        self.qkv = nn.Linear(in_dim, 3 * heads * self.dim)  # q_i = W_q h_i + b_q, k_j, v_j likewise: Eq. (1)
-        self.edge = nn.Linear(4, heads * self.dim)  # e_ij = W_e edge_ij + b_e, edge_ij = (dx, dy, dz, distance)
+        self.qkv = nn.Linear(in_dim, 3 * heads * self.dim)  # q_i = W_q h_i + b_q, k_j, v_j: Eq. (1)
+        self.edge = nn.Linear(4, heads * self.dim)  # e_ij = W_e (dx, dy, dz, distance) + b_e
         self.out = nn.Linear(heads * self.dim, out_dim)  # W^O, Eq. (3)
-        self.root = nn.Linear(in_dim, out_dim)  # the skip term: an isolated UAV keeps its own features
+        self.root = nn.Linear(in_dim, out_dim)  # the skip term: an isolated UAV keeps its features
 
     def attention(self, x, graph):
-        """Weights [..., i, j, heads] of sender j for receiver i, and the values [..., i, j, heads, dim]."""
-        q, k, v = self.qkv(x).unflatten(-1, (3, self.heads, self.dim)).unsqueeze(-5).unbind(-3)  # [..., 1, j, h, d]
-        edge = self.edge(graph["edges"]).unflatten(-1, (self.heads, self.dim))  # [..., i, j, heads, dim]
-        scores = (q.transpose(-4, -3) * (k + edge)).sum(-1) / self.dim**0.5  # <q_i, k_j + e_ij> / sqrt(d)
-        # Eq. (2) as a softmax over j: printed without exp, a normalised dot product can be negative or divide by 0
-        return scores.masked_fill(~graph["mask"].unsqueeze(-1), float("-inf")).softmax(dim=-2), v + edge
+        """Weights [..., i, j, heads] of sender j for receiver i, values [..., i, j, heads, dim]."""
+        qkv = self.qkv(x).unflatten(-1, (3, self.heads, self.dim))
+        q, k, v = qkv.unsqueeze(-5).unbind(-3)  # each [..., 1, j, heads, dim]
+        edge = self.edge(graph["edges"]).unflatten(-1, (self.heads, self.dim))  # [..., i, j, h, d]
+        scores = (q.transpose(-4, -3) * (k + edge)).sum(-1) / self.dim**0.5  # <q_i, k_j + e_ij>
+        # Eq. (2) as a softmax over j: as printed, without exp, it can be negative or divide by 0
+        weights = scores.masked_fill(~graph["mask"].unsqueeze(-1), float("-inf")).softmax(dim=-2)
+        return weights, v + edge
 
     def forward(self, x, graph):
         weights, values = self.attention(x, graph)
-        return self.out((weights.unsqueeze(-1) * values).sum(dim=-3).flatten(-2)) + self.root(x)  # Eq. (3)
+        mixed = (weights.unsqueeze(-1) * values).sum(dim=-3)  # sum_j a_ij (v_j + e_ij), per head
+        return self.out(mixed.flatten(-2)) + self.root(x)  # Eq. (3): heads concatenated, W^O
 
 
 class NodeGRU(nn.GRUCell):
-    """One GRU cell shared by all UAVs: x, h [batch, N, hidden] -> the next state [batch, N, hidden]."""
+    """One GRU cell shared by all UAVs: x, h [..., N, hidden] -> the next state [..., N, hidden]."""
 
     def forward(self, x, h):
         return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
 
 
 def graph_layer(transformer, in_dim, out_dim, taps, heads):
-    return GraphAttention(in_dim, out_dim, heads) if transformer else GraphFilter(in_dim, out_dim, taps)
+    if transformer:
+        return GraphAttention(in_dim, out_dim, heads)
+    return GraphFilter(in_dim, out_dim, taps)
 
 
 def make_graph(adj, pos, device):
-    """What the graph layers read, each [batch, N, N, ...]: S, the attention mask (neighbours and self), edges."""
+    """What the graph layers read, each [..., N, N, ...]: S, the attention mask (neighbours and
+    self) and the edge features (dx, dy, dz, distance) from UAV i to UAV j."""
     adj, pos = torch.as_tensor(adj, device=device), torch.as_tensor(pos, device=device)
-    offsets = pos.unsqueeze(-3) - pos.unsqueeze(-2)  # [batch, i, j, 3]: from UAV i to UAV j (dx, dy, dz)
-    return {"S": normalized_adjacency(adj, device), "mask": adj | torch.eye(adj.shape[-1], device=device).bool(),
-            "edges": torch.cat([offsets, offsets.norm(dim=-1, keepdim=True)], dim=-1)}
+    offsets = pos.unsqueeze(-3) - pos.unsqueeze(-2)  # [..., i, j, 3]
+    mask = adj | torch.eye(adj.shape[-1], device=device).bool()
+    edges = torch.cat([offsets, offsets.norm(dim=-1, keepdim=True)], dim=-1)
+    return {"S": normalized_adjacency(adj, device), "mask": mask, "edges": edges}
 
 
 def normalized_adjacency(adj, device):
-    """S for a batch of comm graphs [batch, N, N]: each UAV averages its neighbours; an isolated UAV's row is 0."""
+    """S of comm graphs [batch, N, N]: each UAV averages its neighbours; an isolated UAV's row is 0."""
     adj = torch.as_tensor(adj, device=device).float()
-    return adj / adj.sum(dim=-1, keepdim=True).clamp(min=1.0)  # local degree normalisation: no division by 0
+    return adj / adj.sum(dim=-1, keepdim=True).clamp(min=1.0)  # by the local degree: never / 0
 
 
 class Actor(nn.Module):
-    """a_i, p_i' = mu(o_i, p_i, graph): UAV i hears only UAVs within 2 hops of the comm graph (decentralised)."""
+    """a_i, p_i' = mu(o_i, p_i, graph): UAV i hears the UAVs 2 hops away on the comm graph."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True, recurrent=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # --no-rnn: the state is zeroed
+        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # False: zero states
         self.head = nn.Linear(hidden_dim, act_dim)
 
     def forward(self, obs, graph, h):
-        features = torch.relu(self.core(torch.relu(self.embed(obs, graph)), graph))  # [batch, N, hidden]
-        features = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # p_{t+1} = RNN(h_t, p_t), Eq. (5)
+        """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
+        features = torch.relu(self.core(torch.relu(self.embed(obs, graph)), graph))  # [batch, N, F]
+        features = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # Eq. (5)
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph (centralised)."""
+    """Q_i(o_1..o_N, p_i, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True, recurrent=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # --no-rnn: the state is zeroed
+        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # False: zero states
         self.head = nn.Linear(hidden_dim, 1)
 
     def forward(self, obs, actions, pos, h):
-        """Q_i of every UAV i and the next states: obs [batch, N, obs_dim], actions [batch, N, act_dim],
-        pos [batch, N, 3], h [batch, N, hidden] -> Q [batch, N], h' [batch, N, hidden]."""
-        features = self.graph_features(obs, actions, pos)  # [batch, N, hidden]
-        return self.q_and_state(features, h)
+        """Q_i(x, p_i, a_1..a_N) of every i [batch, N] and the next states h' [batch, N, hidden]."""
+        return self.q_and_state(self.graph_features(obs, actions, pos), h)
+
+    def q_own_action(self, obs, stored_actions, new_actions, pos, h):
+        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
+        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
+        call: row i of `joint` [batch, N, N, act_dim] is a graph of its own, read at node i."""
+        n = obs.shape[1]
+        own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
+        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
+        rows = [t.unsqueeze(1).expand(-1, n, -1, -1) for t in (obs, pos)]  # the same in every row
+        features = self.graph_features(rows[0], joint, rows[1])  # [batch, row, N, hidden]
+        own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i
+        return self.q_and_state(own_features, h)  # the GRU and head run only where Q_i is read
 
     def graph_features(self, obs, actions, pos):
-        """The two graph layers over the complete graph of nodes [o_i, a_i]: [..., N, F] -> [..., N, hidden]."""
+        """The graph layers over the complete graph of nodes [o_i, a_i]: [..., N, hidden]."""
         n = obs.shape[-2]
         complete = ~torch.eye(n, dtype=torch.bool, device=obs.device)
         graph = make_graph(complete.expand(*obs.shape[:-1], n), pos, obs.device)
@@ -308,125 +227,85 @@ class Critic(nn.Module):
         return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
 
     def q_and_state(self, features, h):
-        state = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # its GRU state, Eq. (5)
-        return self.head(features + state).squeeze(-1), state  # skip the GRU: its state in (-1, 1) would saturate
-
-    def q_own_action(self, obs, stored_actions, new_actions, pos, h):
-        """Eq. (8)'s Q_i(x, p_i, a_1..a_N), a_i from the current actor and the others as stored, for every i:
-        the loop `for i: joint = stored_actions.clone(); joint[:, i] = new_actions[:, i]; q[:, i] = Q_i(joint)`
-        as one call on N graphs per sample, row i holding Q_i's joint action. Returns [batch, N]."""
-        n = obs.shape[1]
-        own = torch.eye(n, dtype=torch.bool, device=obs.device).unsqueeze(-1)  # [row i, UAV j, 1]: j == i
-        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))  # [batch, row, N, act]
-        same_in_every_row = [t.unsqueeze(1).expand(-1, n, *t.shape[1:]) for t in (obs, pos)]
-        features = self.graph_features(same_in_every_row[0], joint, same_in_every_row[1])  # [batch, row, N, hid]
-        own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i: [batch, N, hidden]
-        return self.q_and_state(own_features, h)[0]  # the GRU and head run where Q_i is read only
+        state = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # Eq. (5)
+        return self.head(features + state).squeeze(-1), state  # skip the GRU: it would saturate
 
 
 def make_policy(actor, device):
     """The noise-free policy that evaluation runs: act_fn(obs, info) -> actions [E, N, 3]."""
-    memory = {}  # the actor's state, zero at the first step of each rollout (a fresh act_fn per rollout)
-
+    memory = {}  # the actor's state, zero at each rollout's first step (a fresh act_fn per rollout)
     def act_fn(obs, info):
         with torch.inference_mode():
             obs = torch.as_tensor(obs, device=device)
             h = memory.get("h", torch.zeros(*obs.shape[:2], actor.head.in_features, device=device))
             actions, _, memory["h"] = actor(obs, make_graph(info["adj"], info["pos"], device), h)
             return actions.cpu().numpy()
-
     return act_fn
 
 
-# TRY NOT TO MODIFY: evaluation, checkpoints and logging
-def evaluate(policy_factory, args, num_agents, picture_prefix=None):
-    """Noise-free episodes on the fixed evaluation seed; policy_factory() gives a fresh act_fn(obs, info)."""
-    env = WargameEnv(num_agents=num_agents, num_envs=args.eval_episodes, max_steps=args.eval_max_steps)
-    result = env_wargame.rollout(env, policy_factory(), env_wargame.EVAL_SEED, record_frames=bool(picture_prefix))
-    stats = {"num_agents": num_agents, **env_wargame.summarize(result)}
-    base = env_wargame.baselines(num_agents, episodes=args.eval_episodes, max_steps=args.eval_max_steps)
-    stats["normalized_score"] = float(env_wargame.normalized_score(stats["team_return"], base))
-    stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
-    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, args.eval_max_steps)
-    if picture_prefix:
-        title = f"{VARIANT}, N = {num_agents}, evaluation 0"
-        env_wargame.render_episode(result["frames"], picture_prefix + ".png", title=title)
-        if args.capture_gif:
-            env_wargame.render_episode(result["frames"], picture_prefix + ".gif", title=title)
-    return stats
+# TRY NOT TO MODIFY: the command line and checkpoints
+def fail(message):  # bad input ends the script with one sentence, never a traceback
+    print(f"{VARIANT}.py: error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
-def decision_ms(act_fn, num_agents, steps):
-    """Mean wall time of one decision for all UAVs of one env (batch of one), as the paper's Table 1 reports."""
-    env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps)
-    timings = []
+def parse_args(argv=None):
+    """A --kebab-case flag per Args field (booleans: --flag / --no-flag), its docstring the help."""
+    docs = dict(re.findall(r'\n    (\w+): .*\n    """(.*)"""', open(__file__).read()))  # name: help
+    parser = argparse.ArgumentParser(description=__doc__, argument_default=argparse.SUPPRESS)
+    parser.error = fail
+    fields = {f.name: f for f in dataclasses.fields(Args)}
+    for name, field in fields.items():
+        kind = {bool: {"action": argparse.BooleanOptionalAction},
+                tuple[int, ...]: {"type": int, "nargs": "*"}}.get(field.type, {"type": field.type})
+        parser.add_argument("--" + name.replace("_", "-"), **kind,
+                            help=f"{docs[name]} (default: {field.default})".replace("%", "%%"))
+    given = vars(parser.parse_args(argv))
+    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
+    saved = {}  # with --eval-only, the checkpoint's arguments, overridden by the flags typed
+    if given.get("eval_only"):
+        checkpoint = given.get("checkpoint") or fail("--eval-only needs --checkpoint PATH")
+        saved = {k: v for k, v in load_checkpoint(checkpoint)["args"].items() if k in fields}
+    args = Args(**(saved | given))
+    for name, field in fields.items():
+        low = None if name == "seed" else {int: 1, float: 0}.get(field.type)
+        if low is not None and not getattr(args, name) >= low:  # `not >=` catches NaN
+            need = "a positive integer" if low else "non-negative"
+            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)}")
+    if saved and not SIZE_AGNOSTIC and args.num_agents != saved["num_agents"]:
+        fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {VARIANT}.py acts "
+             f"for that many only (graph_maddpg.py can act for any number)")
+    if args.eval_num_agents and not SIZE_AGNOSTIC:
+        fail(f"{VARIANT}.py cannot evaluate on other UAV counts: --num-agents sets its input size")
+    if args.batch_size > args.buffer_size:
+        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if args.learning_starts < args.batch_size:
+        fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
+             f"{args.batch_size}")
+    if not (0 < args.tau <= 1 and args.gamma <= 1 and min(args.eval_num_agents, default=1) >= 1):
+        fail("--tau must be in (0, 1], --gamma in [0, 1] and --eval-num-agents positive")
+    return args
 
-    def timed(obs, info):
-        start = time.perf_counter()
-        actions = act_fn(obs, info)
-        timings.append(time.perf_counter() - start)
-        return actions
 
-    env_wargame.rollout(env, timed, env_wargame.EVAL_SEED)
-    return 1000 * float(np.mean(timings[1:]))
-
-
-def save_checkpoint(path, models, args):
-    """State dicts and args, written to a temporary file first so that a crash never leaves half a checkpoint."""
-    state = {"variant": VARIANT, "args": dataclasses.asdict(args), **{k: m.state_dict() for k, m in models.items()}}
-    torch.save(state, path + ".tmp")
-    os.replace(path + ".tmp", path)
-
-
-def load_models(path, models):
-    saved = load_checkpoint(path)
+def load_checkpoint(path, models=None):
+    """A model.pt of this script: its args, and the state dicts loaded into `models` when given."""
+    if not os.path.isfile(path):
+        fail(f"checkpoint {path} does not exist")
     try:
-        for name, model in models.items():
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
+    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
+        fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
+    if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
+            and "num_agents" in saved["args"] and "variant" in saved):
+        fail(f"{path} is not a checkpoint written by these scripts")
+    if saved["variant"] != VARIANT:
+        fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: use that script")
+    try:
+        for name, model in (models or {}).items():
             model.load_state_dict(saved[name])
     except (KeyError, RuntimeError):
         fail(f"{path} holds networks of another shape than these arguments build")
-
-
-def plot_progress(csv_path, png_path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    episodes = np.array([float(r["episode"]) for r in rows])
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, key, label in [(top, "team_return", "team return (training episode)"), (bottom, "success", "success")]:
-        values = np.array([float(r[key]) for r in rows])
-        window = max(1, len(values) // 20)
-        ax.plot(episodes, values, alpha=0.3)
-        ax.plot(episodes[window - 1:], np.convolve(values, np.ones(window) / window, mode="valid"))
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    bottom.set_xlabel("episode")
-    top.set_title(os.path.basename(os.path.dirname(csv_path)))
-    fig.savefig(png_path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-def write_evaluation(run_dir, args, policy_factory):
-    results = evaluate(policy_factory, args, args.num_agents, picture_prefix=os.path.join(run_dir, "trajectory"))
-    others = [n for n in args.eval_num_agents if n != args.num_agents]
-    if others:
-        results["by_num_agents"] = {str(n): evaluate(policy_factory, args, n) for n in others}
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(results, f, indent=2)
-    for n, r in [(args.num_agents, results), *((int(k), v) for k, v in results.get("by_num_agents", {}).items())]:
-        steps = "never" if r["steps_to_goal_mean"] is None else f"{r['steps_to_goal_mean']:.1f}"
-        print(f"eval N={n}: normalized score {r['normalized_score']:.3f}, success {r['success_rate']:.2f}, "
-              f"steps to goal {steps}, return per agent {np.mean(r['return_per_agent']):.2f}, "
-              f"collisions {r['collisions']:.2f}, at the end {r['target_gap_at_end']:.3f} from a target and "
-              f"{r['speed_at_end']:.3f} units/s, decision {r['decision_ms']:.3f} ms")
-    print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
-    return results
+    return saved
 
 
 if __name__ == "__main__":
@@ -442,23 +321,24 @@ if __name__ == "__main__":
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
-    env = WargameEnv(num_agents=args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps, seed=args.seed)
+    env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
+                                 seed=args.seed)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers
     sizes = (obs_dim, act_dim, args.hidden_dim, args.graph_taps, args.heads)
-    actor = Actor(*sizes, args.actor_transformer, args.rnn).to(device)  # shared by all UAVs
+    actor = Actor(*sizes, args.actor_transformer, args.rnn).to(device)  # for all UAVs
     critic = Critic(*sizes, args.critic_transformer, args.rnn).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
-    models = {"actor": actor, "critic": critic, "target_actor": target_actor, "target_critic": target_critic}
-    policy_factory = lambda: make_policy(actor, device)  # noqa: E731
+    models = {"actor": actor, "critic": critic, "target_actor": target_actor,
+              "target_critic": target_critic}
 
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
-        load_models(args.checkpoint, models)
-        write_evaluation(run_dir, args, policy_factory)
+        load_checkpoint(args.checkpoint, models)
+        env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
@@ -468,32 +348,21 @@ if __name__ == "__main__":
         "rewards": np.zeros((args.buffer_size, N), dtype=np.float32),
         "next_obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
         "terminated": np.zeros(args.buffer_size, dtype=np.float32),
-        "adj": np.zeros((args.buffer_size, N, N), dtype=bool),  # the comm graph changes every step: keep both
+        "adj": np.zeros((args.buffer_size, N, N), dtype=bool),  # the comm graph moves: keep both
         "next_adj": np.zeros((args.buffer_size, N, N), dtype=bool),
-        **{key: np.zeros((args.buffer_size, N, 3), dtype=np.float32) for key in ("pos", "next_pos")},  # for edges
-        **{key: np.zeros((args.buffer_size, N, args.hidden_dim), dtype=np.float32)  # the states, as in rmaddpg.py
+        "pos": np.zeros((args.buffer_size, N, 3), dtype=np.float32),  # for the edge features
+        "next_pos": np.zeros((args.buffer_size, N, 3), dtype=np.float32),
+        **{key: np.zeros((args.buffer_size, N, args.hidden_dim), dtype=np.float32)  # h, h'
            for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h")},
     }
     buffer_pos, buffer_filled = 0, 0
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    csv_path = os.path.join(run_dir, "progress.csv")
-    csv_file = open(csv_path, "w", newline="")
-    csv_writer = csv.writer(csv_file)
-    csv_writer.writerow(["episode", "global_step", "team_return", *[f"return_agent_{i}" for i in range(N)],
-                         "collisions", "detections", "success", "critic_loss", "actor_loss", "sps", "wall_time"])
-    global_step, episodes_done, steps_since_update, gradient_steps = 0, 0, 0, 0
+    global_step, episodes_done, since_update, gradient_steps = 0, 0, 0, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    start_time = time.time()
-    progress = tqdm(total=args.total_episodes, unit="ep", desc=VARIANT, dynamic_ncols=True)
-    # Ctrl-C, `kill`, a scheduler's time limit, Ctrl-C of a run started with `&` (SIGINT ignored): each only notes
-    # the signal, and training stops after the episode it is in. (A KeyboardInterrupt raised while pymunk frees a
-    # space or runs a collision callback would be swallowed by cffi, and the run would go on.)
-    stop_signals = []
-    previous_handlers = {stop: signal.signal(stop, lambda signum, frame: stop_signals.append(signum))
-                         for stop in (signal.SIGINT, signal.SIGTERM)}
-    while episodes_done < args.total_episodes and not stop_signals:
+    log = env_wargame.RunLog(run_dir, VARIANT, N, args.total_episodes)  # progress.csv, bar, Ctrl-C
+    while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
         episode_return, episode_collisions = np.zeros((E, N)), np.zeros(E)
@@ -502,19 +371,23 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # every state starts at 0
+        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
+                obs_t = torch.as_tensor(obs, device=device)
                 graph = make_graph(info["adj"], info["pos"], device)
-                actions, _, actor_h_next = actor(torch.as_tensor(obs, device=device), graph, h["actor"])
+                actions, _, actor_h = actor(obs_t, graph, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            with torch.no_grad():  # the other networks step their states too, the critics' on the actions taken
-                obs_t, actions_t, pos_t = (torch.as_tensor(x, device=device) for x in (obs, actions, info["pos"]))
-                h_next = {"actor": actor_h_next, "critic": critic(obs_t, actions_t, pos_t, h["critic"])[1],
-                          "target_actor": target_actor(obs_t, graph, h["target_actor"])[2],
-                          "target_critic": target_critic(obs_t, actions_t, pos_t, h["target_critic"])[1]}
+            with torch.no_grad():  # the other networks step their states too, critics on actions
+                actions_t = torch.as_tensor(actions, device=device)
+                pos_t = torch.as_tensor(info["pos"], device=device)
+                h_next = {"actor": actor_h}
+                _, h_next["critic"] = critic(obs_t, actions_t, pos_t, h["critic"])
+                _, _, h_next["target_actor"] = target_actor(obs_t, graph, h["target_actor"])
+                _, h_next["target_critic"] = target_critic(obs_t, actions_t, pos_t,
+                                                           h["target_critic"])
 
             # TRY NOT TO MODIFY: step the world and count the episode
             next_obs, rewards, terminated, truncated, next_info = env.step(actions)
@@ -524,45 +397,52 @@ if __name__ == "__main__":
             episode_detections += next_info["detected"].sum(axis=-1)
             episode_success |= next_info["success"]
 
-            # ALGO LOGIC: store (o, a, r, o') of every copy; truncation is not termination, so keep bootstrapping
-            transition = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs,
-                          "terminated": terminated, "adj": info["adj"], "next_adj": next_info["adj"],
-                          "pos": info["pos"], "next_pos": next_info["pos"]}
-            transition |= {key: state.cpu().numpy() for key, state in [  # the states in, the targets' next ones
-                ("actor_h", h["actor"]), ("critic_h", h["critic"]),
-                ("next_target_actor_h", h_next["target_actor"]), ("next_target_critic_h", h_next["target_critic"])]}
+            # ALGO LOGIC: store (o, a, r, o') of every copy; a time limit is no termination
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
-            for key, value in transition.items():
+            for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
+                               "next_obs": next_obs, "terminated": terminated,
+                               "adj": info["adj"], "next_adj": next_info["adj"],
+                               "pos": info["pos"], "next_pos": next_info["pos"]}.items():
                 buffer[key][slots] = value
+            for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
+                               "next_target_actor_h": h_next["target_actor"],  # the targets' next
+                               "next_target_critic_h": h_next["target_critic"]}.items():
+                buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
             obs, info = next_obs, next_info
             h = h_next
 
-            # ALGO LOGIC: one update round every update_every env steps, once learning_starts transitions are in
-            steps_since_update = steps_since_update + E if buffer_filled >= args.learning_starts else 0
-            while steps_since_update >= args.update_every:
-                steps_since_update -= args.update_every
-                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # one index set for all agents
-                b = {key: torch.as_tensor(array[idx], device=device) for key, array in buffer.items()}
-                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act_dim]
-                    next_graph = make_graph(b["next_adj"], b["next_pos"], device)  # [batch, N, N] each
-                    next_actions = target_actor(b["next_obs"], next_graph, b["next_target_actor_h"])[0]  # a'_j
-                    next_q = target_critic(b["next_obs"], next_actions, b["next_pos"], b["next_target_critic_h"])[0]
-                    td_target = b["rewards"] + args.gamma * (1.0 - b["terminated"][:, None]) * next_q  # Eq. (7)
-                q = critic(b["obs"], b["actions"], b["pos"], b["critic_h"])[0]  # [batch, N]: Q_i(x, p_i, a_1..a_N)
-                critic_loss = F.mse_loss(q, td_target)  # Eq. (6), averaged over i: one critic serves all UAVs
+            # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            since_update = since_update + E if buffer_filled >= args.learning_starts else 0
+            while since_update >= args.update_every:
+                since_update -= args.update_every
+                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
+                b = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
+                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act]
+                    next_graph = make_graph(b["next_adj"], b["next_pos"], device)  # [batch, N, N]
+                    next_actions, _, _ = target_actor(b["next_obs"], next_graph,
+                                                      b["next_target_actor_h"])  # a'_j, every j
+                    next_q, _ = target_critic(b["next_obs"], next_actions, b["next_pos"],
+                                              b["next_target_critic_h"])  # [batch, N]
+                    not_done = 1.0 - b["terminated"][:, None]
+                    td_target = b["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
+                q, _ = critic(b["obs"], b["actions"], b["pos"], b["critic_h"])  # [batch, N]
+                critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                new_actions, pre_tanh, _ = actor(b["obs"], make_graph(b["adj"], b["pos"], device), b["actor_h"])
-                if args.centralised_gradient:  # every UAV's action from the current actor, one critic call
-                    q_new = critic(b["obs"], new_actions, b["pos"], b["critic_h"])[0]  # [batch, N]
-                else:  # Eq. (8): Q_i sees a_i from the current actor and the other UAVs' stored actions
-                    q_new = critic.q_own_action(b["obs"], b["actions"], new_actions, b["pos"], b["critic_h"])
-                actor_loss = -q_new.mean() + args.actor_reg * pre_tanh.pow(2).mean()  # Eq. (9), penalised
+                graph = make_graph(b["adj"], b["pos"], device)
+                new_actions, pre_tanh, _ = actor(b["obs"], graph, b["actor_h"])  # [batch, N, act]
+                if args.centralised_gradient:  # every a_j from the current actor: one critic call
+                    q_new, _ = critic(b["obs"], new_actions, b["pos"], b["critic_h"])
+                else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
+                    q_new, _ = critic.q_own_action(b["obs"], b["actions"], new_actions, b["pos"],
+                                                   b["critic_h"])
+                actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
+                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
                 nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)
@@ -575,31 +455,22 @@ if __name__ == "__main__":
                         for param, target_param in zip(net.parameters(), target.parameters()):
                             target_param.mul_(1.0 - args.tau).add_(args.tau * param)
 
-        # TRY NOT TO MODIFY: one CSV row and one progress-bar update per episode of all copies
+        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies
         episodes_done += E
-        sps = int(global_step / (time.time() - start_time))
-        csv_writer.writerow([episodes_done, global_step, f"{episode_return[:, 0].mean():.4f}",
-                             *[f"{r:.4f}" for r in episode_return.mean(axis=0)],
-                             f"{episode_collisions.mean():.4f}", f"{episode_detections.mean():.4f}",
-                             f"{episode_success.mean():.4f}", f"{critic_loss.item():.6f}",
-                             f"{actor_loss.item():.6f}", sps, f"{time.time() - start_time:.2f}"])
-        csv_file.flush()
-        progress.update(E)
-        progress.set_postfix(team_return=f"{episode_return[:, 0].mean():.1f}",
-                             success=f"{episode_success.mean():.2f}", sps=sps, updates=gradient_steps)
+        log.row(episodes_done, global_step, episode_return, episode_collisions, episode_detections,
+                episode_success, (critic_loss, actor_loss), gradient_steps)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
-    progress.close()
-    csv_file.close()
+    log.close()  # from here Ctrl-C stops the script as usual
     model_path = os.path.join(run_dir, "model.pt")
-    save_checkpoint(model_path, models, args)
-    plot_progress(csv_path, os.path.join(run_dir, "learning_curve.png"))
+    state = {"variant": VARIANT, "args": dataclasses.asdict(args)}
+    torch.save(state | {k: m.state_dict() for k, m in models.items()}, model_path + ".tmp")
+    os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
+    env_wargame.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
     print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
-          f"in {time.time() - start_time:.0f} s; run folder {run_dir}")
-    for stop, handler in previous_handlers.items():  # what was learned is saved: Ctrl-C may now stop the evaluation
-        signal.signal(stop, handler)
-    if stop_signals:
-        print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; evaluate with\n"
-              f"  python {VARIANT}.py --eval-only --checkpoint {model_path}")
+          f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
+    if log.stop_signals:
+        print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "
+              f"evaluate them with\n  python {VARIANT}.py --eval-only --checkpoint {model_path}")
         sys.exit(130)
-    write_evaluation(run_dir, args, policy_factory)
+    env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)

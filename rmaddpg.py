@@ -1,78 +1,67 @@
-"""R-MADDPG (Wang et al. 2020) on the UAV/radar world: the "RMADDPG" row of Table 1 in Wei et al. (2023).
+"""R-MADDPG (Wang et al. 2020) on the UAV/radar world: Table 1's "RMADDPG" row in Wei et al. (2023).
 
-Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised critic Q_i(x, p_i, a_1..a_N),
-trained with the critic loss of Eq. (6)-(7) and the policy gradient of Eq. (8)-(9).
-Each network carries a GRU state p_i through the episode (Eq. 5), reset to zero when the episode starts.
-The N actors (and the N critics) have weights of their own, stacked on an agent axis (AgentLinear),
-so one batched matrix product runs all N.
-Per-agent tensors are [batch, num_agents, dim] throughout.
+MADDPG whose actors a_i = mu_i(o_i, p_i) and critics Q_i(x, p_i, a_1..a_N) carry a GRU state p_i
+(Eq. 5), zero at an episode's start; trained by Eq. (6)-(9), weights on an agent axis (one product).
 """
 
 import argparse
-import ast
 import copy
-import csv
 import dataclasses
 import json
 import os
 import random
-import signal
+import re
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
-from tqdm import tqdm
 
 import env_wargame
-from env_wargame import WargameEnv
 
 VARIANT = "rmaddpg"
-SIZE_AGNOSTIC = False
-"""whether one trained network can act for any number of UAVs (graph variants only)"""
+SIZE_AGNOSTIC = False  # whether one trained network acts for any number of UAVs (graph variants)
 
 
-@dataclass
+@dataclasses.dataclass
 class Args:
     # TRY NOT TO MODIFY: arguments every variant shares
     exp_name: str = VARIANT
-    """name of this experiment: the run folder is runs/<exp_name>__<seed>__<time>"""
+    """name of the experiment: its run folder is runs/<exp_name>__<seed>__<time>"""
     seed: int = 1
-    """seed of the training envs, torch and the replay sampling"""
+    """seed of the training envs, of torch and of the replay sampling"""
     torch_deterministic: bool = True
-    """use deterministic torch algorithms, so the same seed gives the same progress.csv"""
+    """deterministic torch algorithms: the same seed gives the same progress.csv"""
     cuda: bool = False
-    """train on a GPU when one is present (the CPU is the tested path)"""
+    """train on a GPU when there is one (the CPU is the tested path)"""
     threads: int = 1
-    """torch CPU threads: 1 is fastest for these small networks; run two seeds side by side to use two cores"""
+    """torch CPU threads (1 is fastest for these small networks: run two seeds to use two cores)"""
     output_dir: str = "runs"
     """folder that receives one sub-folder per run"""
     num_agents: int = 3
-    """number of UAVs (and of targets)"""
+    """number of UAVs, and of targets (the paper: 3, 6 and 9)"""
     num_envs: int = 32
-    """env copies stepped together; each copy stepping once is one env step (32 ran maddpg.py 15% faster than 16)"""
+    """env copies stepped together; one copy stepping once is one env step"""
     max_steps: int = 25
-    """training episode length in steps (the paper: 25); episodes are truncated, never terminated"""
+    """training episode length (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
-    """noise-free evaluation episodes on the fixed evaluation seed"""
+    """noise-free evaluation episodes, on the fixed evaluation seed"""
     eval_max_steps: int = 100
-    """evaluation episode length: longer than training so that the steps needed to reach the goal can be measured"""
-    eval_num_agents: tuple[int, ...] = ()
-    """other UAV counts to evaluate on, zero-shot (graph variants only: MADDPG's input size is fixed by N)"""
+    """evaluation episode length: longer than training's, to measure the steps to the goal"""
+    eval_num_agents: tuple[int, ...] = (6, 9) if SIZE_AGNOSTIC else ()
+    """other UAV counts to evaluate on, zero-shot (graph variants: MADDPG's input size is fixed)"""
     eval_only: bool = False
-    """skip training: evaluate the model in --checkpoint"""
+    """train nothing: evaluate the model in --checkpoint"""
     checkpoint: str = ""
     """a model.pt written by this script, for --eval-only"""
-    capture_gif: bool = False
-    """also write an animated GIF of the first evaluation episode next to trajectory.png (a few seconds more)"""
+    capture_gif: bool = True
+    """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 56_000  # 1.4M env steps: 15 CPU minutes
-    """training episodes, counted over all env copies (the paper: 25,000; the default fits the README's time bar)"""
+    total_episodes: int = 56_000
+    """training episodes over all env copies (the paper: 25,000; here 1.4M env steps, 15 CPU min)"""
     buffer_size: int = 200_000
-    """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 1024
     """transitions per gradient step (the paper and MADDPG: 1024)"""
     gamma: float = 0.95
@@ -84,119 +73,30 @@ class Args:
     critic_lr: float = 1e-2
     """critic learning rate (the paper: 0.01)"""
     hidden_dim: int = 64
-    """width of the two hidden layers of every actor and critic (MADDPG: 64)"""
+    """width of the hidden layers of every actor and critic (MADDPG: 64)"""
     max_grad_norm: float = 0.5
     """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
-    """weight of the penalty on the actor's pre-tanh output, which keeps tanh from saturating (MADDPG: 1e-3)"""
+    """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     actor_rnn: bool = True
-    """carry the actors' GRU state through the episode (--no-actor-rnn: zero it every step, the ablation)"""
+    """carry the actors' GRU states through the episode (--no-actor-rnn: zero them every step)"""
     critic_rnn: bool = True
-    """carry the critics' GRU state through the episode (--no-critic-rnn: zero it every step)"""
+    """carry the critics' GRU states through the episode (--no-critic-rnn: zero them every step)"""
     update_every: int = 100
-    """env steps between two update rounds (MADDPG: 100); a round updates every agent's critic and actor once"""
+    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
-    """std of the Gaussian exploration noise on actions at the start of training"""
+    """std of the Gaussian exploration noise at the start of training"""
     noise_end: float = 0.05
     """std of the exploration noise at the end of its linear decay"""
     noise_decay_fraction: float = 0.5
-    """fraction of the training episodes over which the noise decays from noise_start to noise_end"""
-
-
-# TRY NOT TO MODIFY: command-line parsing, built from the dataclass above
-def fail(message):
-    """Bad input ends the script with one sentence, never a traceback."""
-    print(f"{os.path.basename(sys.argv[0] or VARIANT + '.py')}: error: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
-def field_docs():
-    """The docstring under each Args field, read from this file, for --help."""
-    with open(__file__) as f:
-        body = next(n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    return {a.target.id: b.value.value for a, b in zip(body, body[1:])
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)}
-
-
-def parse_args(argv=None):
-    """Args from the command line: --kebab-case flags, booleans as --flag / --no-flag."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], argument_default=argparse.SUPPRESS)
-    parser.error = fail
-    docs = field_docs()
-    for field in dataclasses.fields(Args):
-        flag, kind = "--" + field.name.replace("_", "-"), field.type
-        help_text = f"{docs.get(field.name, '')} (default: {field.default})".replace("%", "%%")  # argparse formats help
-        if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text)
-        elif kind == tuple[int, ...]:
-            parser.add_argument(flag, type=int, nargs="*", help=help_text)
-        else:
-            parser.add_argument(flag, type=kind, help=help_text)
-    given = as_fields(vars(parser.parse_args(argv)))  # only the flags the user typed
-    args = Args(**given)
-    if args.eval_only:
-        args = args_from_checkpoint(args, given)
-    check_args(args)
-    return args
-
-
-def as_fields(values):
-    """Values for Args fields; lists (from nargs or JSON) become the tuples the dataclass holds."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
-
-
-def check_args(args):
-    for field in dataclasses.fields(Args):
-        value = getattr(args, field.name)
-        if field.type is int and field.name != "seed" and value < 1:
-            fail(f"--{field.name.replace('_', '-')} must be a positive integer, got {value}")
-        if field.type is float and not value >= 0:
-            fail(f"--{field.name.replace('_', '-')} must be non-negative, got {value}")
-    if args.batch_size > args.buffer_size:
-        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
-    if args.learning_starts < args.batch_size:
-        fail(f"--learning-starts {args.learning_starts} must be at least --batch-size {args.batch_size}")
-    if not (0 < args.tau <= 1 and args.gamma <= 1):
-        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
-    if any(n < 1 for n in args.eval_num_agents):
-        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
-    if args.eval_num_agents and not SIZE_AGNOSTIC:
-        fail(f"{VARIANT}.py cannot evaluate on other UAV counts: its networks' input size is fixed by --num-agents")
-
-
-def args_from_checkpoint(args, given):
-    """--eval-only: the checkpoint's arguments, overridden by the flags typed on the command line."""
-    if not args.checkpoint:
-        fail("--eval-only needs --checkpoint PATH, a model.pt written by this script")
-    saved = load_checkpoint(args.checkpoint)
-    known = {f.name for f in dataclasses.fields(Args)}
-    merged = {**{k: v for k, v in as_fields(saved["args"]).items() if k in known}, **given}
-    if not SIZE_AGNOSTIC and merged.get("num_agents") != saved["args"]["num_agents"]:
-        fail(f"{args.checkpoint} was trained with {saved['args']['num_agents']} UAVs and {VARIANT}.py can only act "
-             f"for that many (graph_maddpg.py can act for any number)")
-    return Args(**merged)
-
-
-def load_checkpoint(path):
-    if not os.path.isfile(path):
-        fail(f"checkpoint {path} does not exist")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data: no code runs
-    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
-        fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
-    if not (isinstance(saved, dict) and "variant" in saved and isinstance(saved.get("args"), dict)
-            and "num_agents" in saved["args"]):
-        fail(f"{path} is not a checkpoint written by these scripts")
-    if saved["variant"] != VARIANT:
-        fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: evaluate it with that script")
-    return saved
+    """fraction of the training episodes over which the noise decays"""
 
 
 # ALGO LOGIC: networks
 class AgentLinear(nn.Module):
-    """N independent linear layers applied at once: [batch, N, in] -> [batch, N, out], one weight per agent."""
+    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent."""
 
     def __init__(self, num_agents, in_dim, out_dim):
         super().__init__()
@@ -209,23 +109,24 @@ class AgentLinear(nn.Module):
 
 
 class AgentGRUCell(nn.Module):
-    """N independent GRU cells (torch.nn.GRUCell's equations): x [batch, N, in], h [batch, N, H] -> [batch, N, H]."""
+    """N independent GRU cells (nn.GRUCell's equations): x [batch, N, in], h [batch, N, H] -> h'."""
 
     def __init__(self, num_agents, in_dim, hidden_dim, recurrent=True):
         super().__init__()
-        self.recurrent = recurrent  # False: the state is zeroed every step, so nothing is remembered
+        self.recurrent = recurrent  # False: the state is zeroed every step, nothing is remembered
         self.input_gates = AgentLinear(num_agents, in_dim, 3 * hidden_dim)
         self.hidden_gates = AgentLinear(num_agents, hidden_dim, 3 * hidden_dim)
 
     def forward(self, x, h):
         h = h if self.recurrent else torch.zeros_like(h)
-        (x_r, x_z, x_n), (h_r, h_z, h_n) = self.input_gates(x).chunk(3, -1), self.hidden_gates(h).chunk(3, -1)
+        x_r, x_z, x_n = self.input_gates(x).chunk(3, -1)
+        h_r, h_z, h_n = self.hidden_gates(h).chunk(3, -1)
         reset, update = torch.sigmoid(x_r + h_r), torch.sigmoid(x_z + h_z)
         return (1 - update) * torch.tanh(x_n + reset * h_n) + update * h
 
 
 class Actor(nn.Module):
-    """a_i, p_i' = mu_i(o_i, p_i): every UAV acts on its own observation and memory (decentralised execution)."""
+    """a_i, p_i' = mu_i(o_i, p_i): each UAV acts on its observation and memory (decentralised)."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim, recurrent=True):
         super().__init__()
@@ -234,144 +135,128 @@ class Actor(nn.Module):
         self.head = AgentLinear(num_agents, hidden_dim, act_dim)
 
     def forward(self, obs, h):
-        features = self.core(self.embed(obs), h)  # [batch, N, hidden], the next state p_{t+1} = RNN(h_t, p_t), Eq. (5)
+        """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
+        features = self.core(self.embed(obs), h)  # the next state p_{t+1} = RNN(h_t, p_t), Eq. (5)
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, a_1..a_N): every agent's critic sees all observations and all actions (centralised training)."""
+    """Q_i(o_1..o_N, a_1..a_N): each critic sees every observation and action (centralised)."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim, recurrent=True):
         super().__init__()
         self.num_agents = num_agents
-        self.embed = nn.Sequential(AgentLinear(num_agents, num_agents * (obs_dim + act_dim), hidden_dim), nn.ReLU())
+        joint_dim = num_agents * (obs_dim + act_dim)
+        self.embed = nn.Sequential(AgentLinear(num_agents, joint_dim, hidden_dim), nn.ReLU())
         self.core = AgentGRUCell(num_agents, hidden_dim, hidden_dim, recurrent)
         self.head = AgentLinear(num_agents, hidden_dim, 1)
 
     def forward(self, obs, actions, h):
-        """obs [batch, N, obs_dim]; actions [batch, N, act_dim], or [batch, N, N, act_dim] with a joint action
-        per critic (row i for Q_i); h [batch, N, hidden]. Returns Q_i for each agent i [batch, N] and the next h."""
+        """Q_i(x, p_i, a_1..a_N) of every i and the next states h' [batch, N, hidden]."""
+        return self.q_of_rows(obs, actions.unsqueeze(1).expand(-1, self.num_agents, -1, -1), h)
+
+    def q_own_action(self, obs, stored_actions, new_actions, h):
+        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
+        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
+        call: row i of `joint` [batch, N, N, act_dim] is critic i's joint action."""
+        own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
+        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
+        return self.q_of_rows(obs, joint, h)
+
+    def q_of_rows(self, obs, joint, h):
+        """Critic i reads row i of joint [batch, N, N, act_dim]."""
         batch, n = obs.shape[0], self.num_agents
-        if actions.dim() == 3:
-            actions = actions.unsqueeze(1).expand(batch, n, n, -1)
-        joint = torch.cat([obs.reshape(batch, 1, -1).expand(batch, n, -1), actions.reshape(batch, n, -1)], dim=-1)
-        h_next = self.core(self.embed(joint), h)
+        all_obs = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x, the same for every critic
+        x = torch.cat([all_obs, joint.reshape(batch, n, -1)], dim=-1)
+        h_next = self.core(self.embed(x), h)  # its GRU state, Eq. (5)
         return self.head(h_next).squeeze(-1), h_next
 
 
 def clip_grad_norm_per_agent_(module, max_norm):
-    """Clip each agent's gradient norm separately (the agent axis is the first axis of every parameter)."""
+    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first)."""
     grads = [p.grad for p in module.parameters()]
-    norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(dim=0).sqrt()  # [N]
-    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]
     for g in grads:
         g.mul_(scale.view(-1, *[1] * (g.dim() - 1)))
 
 
 def make_policy(actor, device):
     """The noise-free policy that evaluation runs: act_fn(obs, info) -> actions [E, N, 3]."""
-    memory = {}  # the actor's state, zero at the first step of each rollout (a fresh act_fn per rollout)
-
+    memory = {}  # the actor's state, zero at each rollout's first step (a fresh act_fn per rollout)
     def act_fn(obs, info):
         with torch.inference_mode():
             obs = torch.as_tensor(obs, device=device)
-            h = memory.get("h", torch.zeros(*obs.shape[:2], actor.head.weight.shape[1], device=device))
+            h = memory.get("h", torch.zeros(*obs.shape[:2], actor.head.weight.shape[1]).to(device))
             actions, _, memory["h"] = actor(obs, h)
             return actions.cpu().numpy()
-
     return act_fn
 
 
-# TRY NOT TO MODIFY: evaluation, checkpoints and logging
-def evaluate(policy_factory, args, num_agents, picture_prefix=None):
-    """Noise-free episodes on the fixed evaluation seed; policy_factory() gives a fresh act_fn(obs, info)."""
-    env = WargameEnv(num_agents=num_agents, num_envs=args.eval_episodes, max_steps=args.eval_max_steps)
-    result = env_wargame.rollout(env, policy_factory(), env_wargame.EVAL_SEED, record_frames=bool(picture_prefix))
-    stats = {"num_agents": num_agents, **env_wargame.summarize(result)}
-    base = env_wargame.baselines(num_agents, episodes=args.eval_episodes, max_steps=args.eval_max_steps)
-    stats["normalized_score"] = float(env_wargame.normalized_score(stats["team_return"], base))
-    stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
-    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, args.eval_max_steps)
-    if picture_prefix:
-        title = f"{VARIANT}, N = {num_agents}, evaluation 0"
-        env_wargame.render_episode(result["frames"], picture_prefix + ".png", title=title)
-        if args.capture_gif:
-            env_wargame.render_episode(result["frames"], picture_prefix + ".gif", title=title)
-    return stats
+# TRY NOT TO MODIFY: the command line and checkpoints
+def fail(message):  # bad input ends the script with one sentence, never a traceback
+    print(f"{VARIANT}.py: error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
-def decision_ms(act_fn, num_agents, steps):
-    """Mean wall time of one decision for all UAVs of one env (batch of one), as the paper's Table 1 reports."""
-    env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps)
-    timings = []
+def parse_args(argv=None):
+    """A --kebab-case flag per Args field (booleans: --flag / --no-flag), its docstring the help."""
+    docs = dict(re.findall(r'\n    (\w+): .*\n    """(.*)"""', open(__file__).read()))  # name: help
+    parser = argparse.ArgumentParser(description=__doc__, argument_default=argparse.SUPPRESS)
+    parser.error = fail
+    fields = {f.name: f for f in dataclasses.fields(Args)}
+    for name, field in fields.items():
+        kind = {bool: {"action": argparse.BooleanOptionalAction},
+                tuple[int, ...]: {"type": int, "nargs": "*"}}.get(field.type, {"type": field.type})
+        parser.add_argument("--" + name.replace("_", "-"), **kind,
+                            help=f"{docs[name]} (default: {field.default})".replace("%", "%%"))
+    given = vars(parser.parse_args(argv))
+    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
+    saved = {}  # with --eval-only, the checkpoint's arguments, overridden by the flags typed
+    if given.get("eval_only"):
+        checkpoint = given.get("checkpoint") or fail("--eval-only needs --checkpoint PATH")
+        saved = {k: v for k, v in load_checkpoint(checkpoint)["args"].items() if k in fields}
+    args = Args(**(saved | given))
+    for name, field in fields.items():
+        low = None if name == "seed" else {int: 1, float: 0}.get(field.type)
+        if low is not None and not getattr(args, name) >= low:  # `not >=` catches NaN
+            need = "a positive integer" if low else "non-negative"
+            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)}")
+    if saved and not SIZE_AGNOSTIC and args.num_agents != saved["num_agents"]:
+        fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {VARIANT}.py acts "
+             f"for that many only (graph_maddpg.py can act for any number)")
+    if args.eval_num_agents and not SIZE_AGNOSTIC:
+        fail(f"{VARIANT}.py cannot evaluate on other UAV counts: --num-agents sets its input size")
+    if args.batch_size > args.buffer_size:
+        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if args.learning_starts < args.batch_size:
+        fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
+             f"{args.batch_size}")
+    if not (0 < args.tau <= 1 and args.gamma <= 1 and min(args.eval_num_agents, default=1) >= 1):
+        fail("--tau must be in (0, 1], --gamma in [0, 1] and --eval-num-agents positive")
+    return args
 
-    def timed(obs, info):
-        start = time.perf_counter()
-        actions = act_fn(obs, info)
-        timings.append(time.perf_counter() - start)
-        return actions
 
-    env_wargame.rollout(env, timed, env_wargame.EVAL_SEED)
-    return 1000 * float(np.mean(timings[1:]))
-
-
-def save_checkpoint(path, models, args):
-    """State dicts and args, written to a temporary file first so that a crash never leaves half a checkpoint."""
-    state = {"variant": VARIANT, "args": dataclasses.asdict(args), **{k: m.state_dict() for k, m in models.items()}}
-    torch.save(state, path + ".tmp")
-    os.replace(path + ".tmp", path)
-
-
-def load_models(path, models):
-    saved = load_checkpoint(path)
+def load_checkpoint(path, models=None):
+    """A model.pt of this script: its args, and the state dicts loaded into `models` when given."""
+    if not os.path.isfile(path):
+        fail(f"checkpoint {path} does not exist")
     try:
-        for name, model in models.items():
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
+    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
+        fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
+    if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
+            and "num_agents" in saved["args"] and "variant" in saved):
+        fail(f"{path} is not a checkpoint written by these scripts")
+    if saved["variant"] != VARIANT:
+        fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: use that script")
+    try:
+        for name, model in (models or {}).items():
             model.load_state_dict(saved[name])
     except (KeyError, RuntimeError):
         fail(f"{path} holds networks of another shape than these arguments build")
-
-
-def plot_progress(csv_path, png_path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    episodes = np.array([float(r["episode"]) for r in rows])
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, key, label in [(top, "team_return", "team return (training episode)"), (bottom, "success", "success")]:
-        values = np.array([float(r[key]) for r in rows])
-        window = max(1, len(values) // 20)
-        ax.plot(episodes, values, alpha=0.3)
-        ax.plot(episodes[window - 1:], np.convolve(values, np.ones(window) / window, mode="valid"))
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    bottom.set_xlabel("episode")
-    top.set_title(os.path.basename(os.path.dirname(csv_path)))
-    fig.savefig(png_path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-def write_evaluation(run_dir, args, policy_factory):
-    results = evaluate(policy_factory, args, args.num_agents, picture_prefix=os.path.join(run_dir, "trajectory"))
-    others = [n for n in args.eval_num_agents if n != args.num_agents]
-    if others:
-        results["by_num_agents"] = {str(n): evaluate(policy_factory, args, n) for n in others}
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(results, f, indent=2)
-    for n, r in [(args.num_agents, results), *((int(k), v) for k, v in results.get("by_num_agents", {}).items())]:
-        steps = "never" if r["steps_to_goal_mean"] is None else f"{r['steps_to_goal_mean']:.1f}"
-        print(f"eval N={n}: normalized score {r['normalized_score']:.3f}, success {r['success_rate']:.2f}, "
-              f"steps to goal {steps}, return per agent {np.mean(r['return_per_agent']):.2f}, "
-              f"collisions {r['collisions']:.2f}, at the end {r['target_gap_at_end']:.3f} from a target and "
-              f"{r['speed_at_end']:.3f} units/s, decision {r['decision_ms']:.3f} ms")
-    print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
-    return results
+    return saved
 
 
 if __name__ == "__main__":
@@ -387,7 +272,8 @@ if __name__ == "__main__":
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
-    env = WargameEnv(num_agents=args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps, seed=args.seed)
+    env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
+                                 seed=args.seed)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers
@@ -396,48 +282,33 @@ if __name__ == "__main__":
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
-    models = {"actor": actor, "critic": critic, "target_actor": target_actor, "target_critic": target_critic}
-    policy_factory = lambda: make_policy(actor, device)  # noqa: E731
+    models = {"actor": actor, "critic": critic, "target_actor": target_actor,
+              "target_critic": target_critic}
 
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
-        load_models(args.checkpoint, models)
-        write_evaluation(run_dir, args, policy_factory)
+        load_checkpoint(args.checkpoint, models)
+        env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
-    # With each transition come the states that went into the networks and the target networks' own next states
-    # (Algorithm 1: s, h, a, r, s', h'), and an update steps each cell once from them. They go stale as the networks
-    # change, hence the smaller buffer; sequence replay with burn-in avoids that at 16-25x an MLP update's CPU cost.
     buffer = {
         "obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
         "actions": np.zeros((args.buffer_size, N, act_dim), dtype=np.float32),
         "rewards": np.zeros((args.buffer_size, N), dtype=np.float32),
         "next_obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
         "terminated": np.zeros(args.buffer_size, dtype=np.float32),
-        **{key: np.zeros((args.buffer_size, N, args.hidden_dim), dtype=np.float32)
+        **{key: np.zeros((args.buffer_size, N, args.hidden_dim), dtype=np.float32)  # h, h'
            for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h")},
     }
     buffer_pos, buffer_filled = 0, 0
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    csv_path = os.path.join(run_dir, "progress.csv")
-    csv_file = open(csv_path, "w", newline="")
-    csv_writer = csv.writer(csv_file)
-    csv_writer.writerow(["episode", "global_step", "team_return", *[f"return_agent_{i}" for i in range(N)],
-                         "collisions", "detections", "success", "critic_loss", "actor_loss", "sps", "wall_time"])
-    global_step, episodes_done, steps_since_update, gradient_steps = 0, 0, 0, 0
+    global_step, episodes_done, since_update, gradient_steps = 0, 0, 0, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    start_time = time.time()
-    progress = tqdm(total=args.total_episodes, unit="ep", desc=VARIANT, dynamic_ncols=True)
-    # Ctrl-C, `kill`, a scheduler's time limit, Ctrl-C of a run started with `&` (SIGINT ignored): each only notes
-    # the signal, and training stops after the episode it is in. (A KeyboardInterrupt raised while pymunk frees a
-    # space or runs a collision callback would be swallowed by cffi, and the run would go on.)
-    stop_signals = []
-    previous_handlers = {stop: signal.signal(stop, lambda signum, frame: stop_signals.append(signum))
-                         for stop in (signal.SIGINT, signal.SIGTERM)}
-    while episodes_done < args.total_episodes and not stop_signals:
+    log = env_wargame.RunLog(run_dir, VARIANT, N, args.total_episodes)  # progress.csv, bar, Ctrl-C
+    while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
         episode_return, episode_collisions = np.zeros((E, N)), np.zeros(E)
@@ -446,18 +317,20 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # every state starts at 0
+        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
-                actions, _, actor_h_next = actor(torch.as_tensor(obs, device=device), h["actor"])  # [E, N, act]
+                obs_t = torch.as_tensor(obs, device=device)
+                actions, _, actor_h = actor(obs_t, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            with torch.no_grad():  # the other networks step their states too, the critics' on the actions taken
-                obs_t, actions_t = torch.as_tensor(obs, device=device), torch.as_tensor(actions, device=device)
-                h_next = {"actor": actor_h_next, "critic": critic(obs_t, actions_t, h["critic"])[1],
-                          "target_actor": target_actor(obs_t, h["target_actor"])[2],
-                          "target_critic": target_critic(obs_t, actions_t, h["target_critic"])[1]}
+            with torch.no_grad():  # the other networks step their states too, critics on actions
+                actions_t = torch.as_tensor(actions, device=device)
+                h_next = {"actor": actor_h}
+                _, h_next["critic"] = critic(obs_t, actions_t, h["critic"])
+                _, _, h_next["target_actor"] = target_actor(obs_t, h["target_actor"])
+                _, h_next["target_critic"] = target_critic(obs_t, actions_t, h["target_critic"])
 
             # TRY NOT TO MODIFY: step the world and count the episode
             next_obs, rewards, terminated, truncated, next_info = env.step(actions)
@@ -467,42 +340,42 @@ if __name__ == "__main__":
             episode_detections += next_info["detected"].sum(axis=-1)
             episode_success |= next_info["success"]
 
-            # ALGO LOGIC: store (o, a, r, o') of every copy; truncation is not termination, so keep bootstrapping
-            transition = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs,
-                          "terminated": terminated}
-            transition |= {key: state.cpu().numpy() for key, state in [  # the states in, the targets' next ones
-                ("actor_h", h["actor"]), ("critic_h", h["critic"]),
-                ("next_target_actor_h", h_next["target_actor"]), ("next_target_critic_h", h_next["target_critic"])]}
+            # ALGO LOGIC: store (o, a, r, o') of every copy; a time limit is no termination
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
-            for key, value in transition.items():
+            for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
+                               "next_obs": next_obs, "terminated": terminated}.items():
                 buffer[key][slots] = value
+            for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
+                               "next_target_actor_h": h_next["target_actor"],  # the targets' next
+                               "next_target_critic_h": h_next["target_critic"]}.items():
+                buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
             obs, info = next_obs, next_info
             h = h_next
 
-            # ALGO LOGIC: one update round every update_every env steps, once learning_starts transitions are in
-            steps_since_update = steps_since_update + E if buffer_filled >= args.learning_starts else 0
-            while steps_since_update >= args.update_every:
-                steps_since_update -= args.update_every
-                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # one index set for all agents
-                b = {key: torch.as_tensor(array[idx], device=device) for key, array in buffer.items()}
-                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act_dim]
-                    next_actions = target_actor(b["next_obs"], b["next_target_actor_h"])[0]  # mu'_j(o'_j, p'_j)
-                    next_q = target_critic(b["next_obs"], next_actions, b["next_target_critic_h"])[0]
-                    td_target = b["rewards"] + args.gamma * (1.0 - b["terminated"][:, None]) * next_q  # Eq. (7)
-                q = critic(b["obs"], b["actions"], b["critic_h"])[0]  # [batch, N]: Q_i(x, p_i, a_1..a_N), each i
-                critic_loss = F.mse_loss(q, td_target, reduction="none").mean(dim=0).sum()  # Eq. (6), summed over i
+            # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            since_update = since_update + E if buffer_filled >= args.learning_starts else 0
+            while since_update >= args.update_every:
+                since_update -= args.update_every
+                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
+                b = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
+                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act]
+                    next_actions, _, _ = target_actor(b["next_obs"], b["next_target_actor_h"])
+                    next_q, _ = target_critic(b["next_obs"], next_actions,
+                                              b["next_target_critic_h"])  # [batch, N]
+                    not_done = 1.0 - b["terminated"][:, None]
+                    td_target = b["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
+                q, _ = critic(b["obs"], b["actions"], b["critic_h"])  # [batch, N]: Q_i(x, p_i, a)
+                critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
                 clip_grad_norm_per_agent_(critic, args.max_grad_norm)
                 critic_optimizer.step()
 
-                # Q_i sees agent i's action from its current actor and the other agents' stored actions.
                 new_actions, pre_tanh, _ = actor(b["obs"], b["actor_h"])  # [batch, N, act_dim]
-                own = torch.eye(N, dtype=torch.bool, device=device).view(1, N, N, 1)
-                joint = torch.where(own, new_actions.unsqueeze(1), b["actions"].unsqueeze(1))  # [batch, N, N, act]
-                actor_loss = -critic(b["obs"], joint, b["critic_h"])[0].mean(dim=0).sum()  # Eq. (8)-(9)
+                q_new, _ = critic.q_own_action(b["obs"], b["actions"], new_actions, b["critic_h"])
+                actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
@@ -516,31 +389,22 @@ if __name__ == "__main__":
                         for param, target_param in zip(net.parameters(), target.parameters()):
                             target_param.mul_(1.0 - args.tau).add_(args.tau * param)
 
-        # TRY NOT TO MODIFY: one CSV row and one progress-bar update per episode of all copies
+        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies
         episodes_done += E
-        sps = int(global_step / (time.time() - start_time))
-        csv_writer.writerow([episodes_done, global_step, f"{episode_return[:, 0].mean():.4f}",
-                             *[f"{r:.4f}" for r in episode_return.mean(axis=0)],
-                             f"{episode_collisions.mean():.4f}", f"{episode_detections.mean():.4f}",
-                             f"{episode_success.mean():.4f}", f"{critic_loss.item():.6f}",
-                             f"{actor_loss.item():.6f}", sps, f"{time.time() - start_time:.2f}"])
-        csv_file.flush()
-        progress.update(E)
-        progress.set_postfix(team_return=f"{episode_return[:, 0].mean():.1f}",
-                             success=f"{episode_success.mean():.2f}", sps=sps, updates=gradient_steps)
+        log.row(episodes_done, global_step, episode_return, episode_collisions, episode_detections,
+                episode_success, (critic_loss, actor_loss), gradient_steps)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
-    progress.close()
-    csv_file.close()
+    log.close()  # from here Ctrl-C stops the script as usual
     model_path = os.path.join(run_dir, "model.pt")
-    save_checkpoint(model_path, models, args)
-    plot_progress(csv_path, os.path.join(run_dir, "learning_curve.png"))
+    state = {"variant": VARIANT, "args": dataclasses.asdict(args)}
+    torch.save(state | {k: m.state_dict() for k, m in models.items()}, model_path + ".tmp")
+    os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
+    env_wargame.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
     print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
-          f"in {time.time() - start_time:.0f} s; run folder {run_dir}")
-    for stop, handler in previous_handlers.items():  # what was learned is saved: Ctrl-C may now stop the evaluation
-        signal.signal(stop, handler)
-    if stop_signals:
-        print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; evaluate with\n"
-              f"  python {VARIANT}.py --eval-only --checkpoint {model_path}")
+          f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
+    if log.stop_signals:
+        print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "
+              f"evaluate them with\n  python {VARIANT}.py --eval-only --checkpoint {model_path}")
         sys.exit(130)
-    write_evaluation(run_dir, args, policy_factory)
+    env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)

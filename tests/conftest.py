@@ -1,4 +1,4 @@
-"""Helpers to run the algorithm scripts, in-process (fast) or as a subprocess (exit codes, signals)."""
+"""Helpers to run the algorithm scripts, in-process (fast) or as a subprocess (exit codes)."""
 
 import contextlib
 import glob
@@ -12,21 +12,44 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-ALGORITHMS = [name for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
-              if (ROOT / f"{name}.py").exists()]
-TINY = ["--total-episodes", "32", "--num-envs", "16", "--learning-starts", "256", "--batch-size", "64",
-        "--buffer-size", "2000", "--update-every", "50", "--eval-episodes", "4", "--eval-max-steps", "20"]
-"""a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one round per 50"""
+ALGORITHMS = [
+    name
+    for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
+    if (ROOT / f"{name}.py").exists()
+]
+TINY = [
+    "--total-episodes",
+    "32",
+    "--num-envs",
+    "16",
+    "--learning-starts",
+    "256",
+    "--batch-size",
+    "64",
+    "--buffer-size",
+    "2000",
+    "--update-every",
+    "50",
+    "--eval-episodes",
+    "4",
+    "--eval-max-steps",
+    "20",
+]
+"""a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one
+round per 50"""
 
 
 def changed_lines(a, b):
-    """What `diff a.py b.py | grep -c '^[<>]'` prints: removed plus added lines between two scripts."""
-    out = subprocess.run(["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True)
+    """What `diff a.py b.py | grep -c '^[<>]'` prints: removed plus added lines."""
+    out = subprocess.run(
+        ["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True
+    )
     return sum(line.startswith(("<", ">")) for line in out.stdout.splitlines())
 
 
 def run_in_process(script, *flags):
-    """Run ROOT/<script>.py as __main__ with these flags; returns the SystemExit code (0 when it just ends)."""
+    """Run ROOT/<script>.py as __main__ with these flags; returns the SystemExit code (0 when it
+    just ends)."""
     try:
         run_for_globals(script, *flags)
         return 0
@@ -35,7 +58,8 @@ def run_in_process(script, *flags):
 
 
 def run_for_globals(script, *flags):
-    """Run ROOT/<script>.py as __main__ and return its globals at the end (the buffer, the networks, ...)."""
+    """Run ROOT/<script>.py as __main__ and return its globals at the end (the buffer, the networks,
+    ...)."""
     argv = sys.argv
     sys.argv = [f"{script}.py", *flags]
     try:
@@ -45,8 +69,13 @@ def run_for_globals(script, *flags):
 
 
 def run_subprocess(script, *flags, **kwargs):
-    return subprocess.run([sys.executable, str(ROOT / f"{script}.py"), *flags], cwd=ROOT, capture_output=True,
-                          text=True, **kwargs)
+    return subprocess.run(
+        [sys.executable, str(ROOT / f"{script}.py"), *flags],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        **kwargs,
+    )
 
 
 def only_run_dir(output_dir):

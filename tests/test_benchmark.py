@@ -1,5 +1,5 @@
-"""benchmark.py: the quick sweep end to end, resuming, printed commands, a failed run that spares the rest, and
-the report with the paper's claims checked."""
+"""benchmark.py: the quick sweep end to end, resuming, printed commands, a failed run that spares
+the rest, and the report with the paper's claims checked."""
 
 import contextlib
 import io
@@ -23,8 +23,20 @@ ROWS = ["MADDPG", "GT on critic and actor"]
 def sweep(out, *flags, variants=ROWS):
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(io.StringIO()):
-        code = benchmark["main"](["--quick", "--seeds", "1", "--workers", "2", "--output-dir", str(out),
-                                  "--variants", *variants, *flags])
+        code = benchmark["main"](
+            [
+                "--quick",
+                "--seeds",
+                "1",
+                "--workers",
+                "2",
+                "--output-dir",
+                str(out),
+                "--variants",
+                *variants,
+                *flags,
+            ]
+        )
     return code, stdout.getvalue()
 
 
@@ -58,14 +70,17 @@ def test_a_second_sweep_skips_finished_runs(quick):
 def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
     folder = tmp_path / "runs" / "maddpg__n3__s1"
     folder.mkdir(parents=True)
-    (folder / benchmark["RUNNING"]).write_text(f"{platform.node()} {os.getpid()}\n")  # this test's process: alive
+    # this test's process: alive
+    (folder / benchmark["RUNNING"]).write_text(f"{platform.node()} {os.getpid()}\n")
     code, printed = sweep(tmp_path, variants=["MADDPG"])
     assert code == 0 and "0 finished before, 1 running in another sweep, 0 to run" in printed
     assert sorted(os.listdir(folder)) == [benchmark["RUNNING"]]
 
 
 def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
     (tmp_path / benchmark["RUNNING"]).write_text(f"{platform.node()} {gone.stdout.strip()}\n")
     assert not benchmark["running_elsewhere"](str(tmp_path))
     (tmp_path / benchmark["RUNNING"]).write_text(f"another-machine {gone.stdout.strip()}\n")
@@ -79,7 +94,8 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
     evaluation = os.path.join(folder, "eval.json")
     with open(evaluation) as f:
         fresh = json.load(f)
-    with open(evaluation, "w") as f:  # an evaluation written before the scripts reported where the UAVs end
+    # an evaluation written before the scripts reported where the UAVs end
+    with open(evaluation, "w") as f:
         json.dump({k: v for k, v in fresh.items() if k != "target_gap_at_end"}, f)
     os.utime(evaluation, (1e9, 1e9))
     before = sorted(os.listdir(folder))
@@ -87,8 +103,10 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
     with open(evaluation) as f:
         again = json.load(f)
     assert code == 0 and again["target_gap_at_end"] == fresh["target_gap_at_end"]
-    assert again["team_return"] == fresh["team_return"]  # the same noise-free episodes, the same model
-    assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(folder)) == before  # no training, no scratch
+    # the same noise-free episodes, the same model
+    assert again["team_return"] == fresh["team_return"]
+    # no training, no scratch
+    assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(folder)) == before
     assert not (tmp_path / "runs" / "rmaddpg__n3__s1").exists()
 
 
@@ -103,30 +121,66 @@ def test_printed_commands_run(tmp_path):
 
 
 def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes(tmp_path):
-    code, printed = sweep(tmp_path, "--print-commands", "--num-agents", "9", "3", "--seeds", "1", "2",
-                          variants=["Graph"])
+    code, printed = sweep(
+        tmp_path,
+        "--print-commands",
+        "--num-agents",
+        "9",
+        "3",
+        "--seeds",
+        "1",
+        "2",
+        variants=["Graph"],
+    )
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
-    assert code == 0 and [argv[argv.index("--num-agents") + 1] for argv in runs] == ["3", "3", "9", "9"]
-    trained_on_3, trained_on_9 = runs[0][:runs[0].index("--num-agents")], runs[2][:runs[2].index("--num-agents")]
-    script_default = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg")["Args"]().total_episodes
-    assert "--eval-num-agents" in trained_on_3 and "--eval-num-agents" not in trained_on_9  # no zero-shot from 9
+    assert code == 0 and [argv[argv.index("--num-agents") + 1] for argv in runs] == [
+        "3",
+        "3",
+        "9",
+        "9",
+    ]
+    trained_on_3, trained_on_9 = (
+        runs[0][: runs[0].index("--num-agents")],
+        runs[2][: runs[2].index("--num-agents")],
+    )
+    script_default = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg")[
+        "Args"
+    ]().total_episodes
+    # no zero-shot from 9
+    assert "--eval-num-agents" in trained_on_3 and "--eval-num-agents" not in trained_on_9
     assert trained_on_9[-2:] == ["--total-episodes", str(script_default // 3)]
     assert "--total-episodes" not in trained_on_3  # the script's own default
 
 
 def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
-    code, printed = sweep(tmp_path, "--print-commands", "--num-agents", "3", "6", "--seeds", "1", "2", "3",
-                          "--seeds-at-scale", "1", variants=["Graph"])
+    code, printed = sweep(
+        tmp_path,
+        "--print-commands",
+        "--num-agents",
+        "3",
+        "6",
+        "--seeds",
+        "1",
+        "2",
+        "3",
+        "--seeds-at-scale",
+        "1",
+        variants=["Graph"],
+    )
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
     assert code == 0
-    assert [(argv[argv.index("--num-agents") + 1], argv[argv.index("--seed") + 1]) for argv in runs] == [
-        ("3", "1"), ("3", "2"), ("3", "3"), ("6", "1")]
+    assert [
+        (argv[argv.index("--num-agents") + 1], argv[argv.index("--seed") + 1]) for argv in runs
+    ] == [("3", "1"), ("3", "2"), ("3", "3"), ("6", "1")]
 
 
 def test_bad_counts_end_in_one_sentence(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         benchmark["main"](["--seeds-at-scale", "0", "--output-dir", str(tmp_path)])
-    assert stop.value.code == 2 and "--seeds-at-scale: must be a positive integer, got '0'" in capsys.readouterr().err
+    assert (
+        stop.value.code == 2
+        and "--seeds-at-scale: must be a positive integer, got '0'" in capsys.readouterr().err
+    )
     assert not (tmp_path / "runs").exists()
 
 
@@ -136,7 +190,10 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     assert code == 1
     assert "failed: Broken, N = 3, seed 1: exit code 2" in printed
     assert benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
-    assert "unrecognized arguments: --no-such-flag" in (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
+    assert (
+        "unrecognized arguments: --no-such-flag"
+        in (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
+    )
 
 
 def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
@@ -144,12 +201,21 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     report = (out / "RESULTS.md").read_text()
     assert "from 2 of 2 planned runs" in report and "torch 2.13.0" in report
     assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in report  # the paper's own row
-    claim = next(line for line in report.splitlines() if line.startswith("| GT on critic and actor earns the most"))
-    assert "MADDPG" in claim and claim.rstrip(" |").endswith(("hold, on one seed", "holds, on one seed"))
-    assert "| GT on actor earns more than GT on critic | - | not measured |" in report  # neither ran
-    assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report  # one of two ran
+    claim = next(
+        line
+        for line in report.splitlines()
+        if line.startswith("| GT on critic and actor earns the most")
+    )
+    assert "MADDPG" in claim and claim.rstrip(" |").endswith(
+        ("hold, on one seed", "holds, on one seed")
+    )
+    # neither ran
+    assert "| GT on actor earns more than GT on critic | - | not measured |" in report
+    # one of two ran
+    assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report
     fewest_steps = next(line for line in report.splitlines() if "fewest steps, N = 3" in line)
-    assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")  # 20 quick steps: a tie
+    # 20 quick steps: a tie
+    assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")
     for name in benchmark["FIGURES"]:
         assert f"](results/{name})" in report and (out / "results" / name).is_file()
 
@@ -160,18 +226,27 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     report.write_text(f"old numbers\n{benchmark['READING_MARK']}\n## Reading\n\nWritten by hand.\n")
     code, _ = sweep(out, "--report-only", "--results", str(report), variants=["MADDPG", "RMADDPG"])
     text = report.read_text()
-    assert code == 0 and "old numbers" not in text and text.endswith("## Reading\n\nWritten by hand.\n")
+    assert (
+        code == 0
+        and "old numbers" not in text
+        and text.endswith("## Reading\n\nWritten by hand.\n")
+    )
     assert "from 1 of 2 planned runs" in text and not (out / "runs" / "rmaddpg__n3__s1").exists()
 
 
-@pytest.mark.parametrize("better, others, higher_is_better, expected", [
-    ([3.0, 3.2], [[1.0, 1.2]], True, "holds"),
-    ([1.0, 3.0], [[1.5, 1.7]], True, "holds, within the seeds' spread"),
-    ([1.0, 1.2], [[3.0, 3.2], [0.0, 0.1]], True, "does not hold"),
-    ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
-    ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
-    ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
-    ([2.3], [[2.0, 2.2]], True, "holds, on one seed"),
-])
-def test_a_claims_verdict_reads_the_means_and_the_spread(better, others, higher_is_better, expected):
+@pytest.mark.parametrize(
+    "better, others, higher_is_better, expected",
+    [
+        ([3.0, 3.2], [[1.0, 1.2]], True, "holds"),
+        ([1.0, 3.0], [[1.5, 1.7]], True, "holds, within the seeds' spread"),
+        ([1.0, 1.2], [[3.0, 3.2], [0.0, 0.1]], True, "does not hold"),
+        ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
+        ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
+        ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
+        ([2.3], [[2.0, 2.2]], True, "holds, on one seed"),
+    ],
+)
+def test_a_claims_verdict_reads_the_means_and_the_spread(
+    better, others, higher_is_better, expected
+):
     assert benchmark["verdict"](better, others, higher_is_better) == expected

@@ -1,4 +1,4 @@
-"""Behaviour of the shared world: shapes, determinism, physics rules, reward, baselines, pictures."""
+"""The shared world: shapes, determinism, physics rules, reward, baselines, pictures."""
 
 import numpy as np
 import pytest
@@ -28,9 +28,17 @@ def test_shapes_and_dtypes(num_agents, num_envs):
     E, N = num_envs, num_agents
     assert obs.shape == (E, N, env.obs_dim) and obs.dtype == np.float32
     assert rewards.shape == (E, N) and rewards.dtype == np.float32
-    assert terminated.shape == truncated.shape == (E,) and terminated.dtype == truncated.dtype == bool
-    expected = {"adj": ((E, N, N), bool), "pos": ((E, N, 3), np.float32), "collisions": ((E,), np.int64),
-                "detected": ((E, N), bool), "at_goal": ((E, N), bool), "success": ((E,), bool)}
+    assert (
+        terminated.shape == truncated.shape == (E,) and terminated.dtype == truncated.dtype == bool
+    )
+    expected = {
+        "adj": ((E, N, N), bool),
+        "pos": ((E, N, 3), np.float32),
+        "collisions": ((E,), np.int64),
+        "detected": ((E, N), bool),
+        "at_goal": ((E, N), bool),
+        "success": ((E,), bool),
+    }
     for key, (shape, dtype) in expected.items():
         assert info[key].shape == shape and info[key].dtype == dtype, key
     assert np.isfinite(obs).all() and np.isfinite(rewards).all()
@@ -66,7 +74,8 @@ def rollout_observations(env, seed, steps=30):
 
 def test_same_seed_same_trajectory_bit_for_bit():
     used = WargameEnv(num_agents=6, num_envs=3)
-    rollout_observations(used, seed=99)  # an env with history must replay a seed exactly like a fresh one
+    # an env with history must replay a seed exactly like a fresh one
+    rollout_observations(used, seed=99)
     first = rollout_observations(used, seed=7)
     second = rollout_observations(WargameEnv(num_agents=6, num_envs=3), seed=7)
     assert all(np.array_equal(a, b) for a, b in zip(first, second))
@@ -85,12 +94,15 @@ def test_out_of_range_actions_are_clipped():
         assert np.array_equal(a.step(actions)[0], b.step(clipped)[0])
 
 
-@pytest.mark.parametrize("bad, message", [
-    (np.zeros((1, 3, 2)), r"\[num_envs, num_agents, 3\] = \[1, 3, 3\]"),
-    (np.zeros((3, 3)), r"\[1, 3, 3\]"),
-    (np.full((1, 3, 3), np.nan), "finite"),
-    (np.full((1, 3, 3), np.inf), "finite"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.zeros((1, 3, 2)), r"\[num_envs, num_agents, 3\] = \[1, 3, 3\]"),
+        (np.zeros((3, 3)), r"\[1, 3, 3\]"),
+        (np.full((1, 3, 3), np.nan), "finite"),
+        (np.full((1, 3, 3), np.inf), "finite"),
+    ],
+)
 def test_bad_actions_raise_a_clear_error(bad, message):
     env = WargameEnv(seed=0)
     env.reset()
@@ -98,14 +110,17 @@ def test_bad_actions_raise_a_clear_error(bad, message):
         env.step(bad)
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"num_agents": 0}, "num_agents must be a positive integer"),
-    ({"num_envs": -1}, "num_envs must be a positive integer"),
-    ({"max_steps": 2.5}, "max_steps must be a positive integer"),
-    ({"num_radars": -1}, "num_radars must be a non-negative integer"),
-    ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
-    ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"num_agents": 0}, "num_agents must be a positive integer"),
+        ({"num_envs": -1}, "num_envs must be a positive integer"),
+        ({"max_steps": 2.5}, "max_steps must be a positive integer"),
+        ({"num_radars": -1}, "num_radars must be a non-negative integer"),
+        ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
+        ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
+    ],
+)
 def test_bad_construction_raises_a_clear_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
         WargameEnv(**kwargs)
@@ -121,9 +136,14 @@ def test_step_before_reset_and_bad_placement_raise():
 
 
 def head_on(env, z):
-    """Two UAVs 0.12 apart flying at each other for five steps: (total collisions, rewards, final xy)."""
-    env.place(xy=[[[-0.06, 0.0], [0.06, 0.0]]], z=[z], vel=np.zeros((1, 2, 2)),
-              targets=[[[-0.5, 0.5], [0.5, 0.5]]])
+    """Two UAVs 0.12 apart flying at each other for five steps: (total collisions, rewards, final
+    xy)."""
+    env.place(
+        xy=[[[-0.06, 0.0], [0.06, 0.0]]],
+        z=[z],
+        vel=np.zeros((1, 2, 2)),
+        targets=[[[-0.5, 0.5], [0.5, 0.5]]],
+    )
     push = np.array([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
     collisions, rewards = 0, []
     for _ in range(5):
@@ -154,7 +174,8 @@ def test_uavs_at_separated_altitudes_pass_over_each_other():
 def test_reward_is_the_coverage_term_of_eq_10():
     env = quiet_env(num_agents=3)
     targets = np.array([[[0.0, 0.0], [0.5, 0.0], [-0.5, 0.5]]])
-    xy = np.array([[[0.1, 0.0], [0.6, -0.5], [-0.4, -0.5]]])  # UAVs 0.1, 0.5 and ~1.0 from the targets
+    # UAVs 0.1, 0.5 and ~1.0 from the targets
+    xy = np.array([[[0.1, 0.0], [0.6, -0.5], [-0.4, -0.5]]])
     env.place(xy=xy, z=[[0.1, 0.4, 0.7]], vel=np.zeros((1, 3, 2)), targets=targets)
     _, rewards, _, _, _ = env.step(np.zeros((1, 3, 3)))
     distances = np.linalg.norm(targets[0][:, None] - env.xy[0][None], axis=-1)  # [target, uav]
@@ -164,8 +185,11 @@ def test_reward_is_the_coverage_term_of_eq_10():
 def test_assigned_goals_reward_and_observation_use_the_own_target():
     env = WargameEnv(num_agents=2, num_radars=0, assigned_goals=True, seed=0)
     env.reset()
-    obs, _ = env.place(xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]], vel=np.zeros((1, 2, 2)))
-    assert obs[0, 0, 5:8] == pytest.approx([0.5, 0.4, 1.0])  # first target slot: own target, present
+    obs, _ = env.place(
+        xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]], vel=np.zeros((1, 2, 2))
+    )
+    # first target slot: own target, present
+    assert obs[0, 0, 5:8] == pytest.approx([0.5, 0.4, 1.0])
     assert obs[0, 0, 8:14] == pytest.approx(np.zeros(6))  # the other slots are empty
     _, rewards, _, _, _ = env.step(np.zeros((1, 2, 3)))
     own = np.linalg.norm(env.xy[0] - np.array([[0.5, 0.4], [0.0, 0.1]]), axis=-1)
@@ -175,13 +199,17 @@ def test_assigned_goals_reward_and_observation_use_the_own_target():
 def test_radar_sees_high_flight_from_far_and_misses_low_flight():
     env = WargameEnv(num_agents=1, num_radars=1, seed=0)
     env.reset()
-    obs, info = env.place(xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]], vel=np.zeros((1, 1, 2)))
+    obs, info = env.place(
+        xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]], vel=np.zeros((1, 1, 2))
+    )
     assert info["detected"][0, 0]
     radar_slot = 5 + 3 * env.k_nearest + 4 * env.k_nearest
-    assert obs[0, 0, radar_slot:radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])  # dx, dy, sees me, present
+    # dx, dy, sees me, present
+    assert obs[0, 0, radar_slot : radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])
     obs, info = env.place(z=[[env.z_min]])
     assert not info["detected"][0, 0]
-    assert obs[0, 0, radar_slot + 2] == 0.0 and obs[0, 0, radar_slot + 3] == 1.0  # the UAV still sees the radar
+    # the UAV still sees the radar
+    assert obs[0, 0, radar_slot + 2] == 0.0 and obs[0, 0, radar_slot + 3] == 1.0
     _, rewards_low, _, _, _ = env.step(np.zeros((1, 1, 3)))
     env.place(z=[[env.z_max]])
     _, rewards_high, _, _, _ = env.step(np.zeros((1, 1, 3)))
@@ -197,20 +225,24 @@ def test_adjacency_links_each_uav_to_its_nearest_teammates_in_range(comm_neighbo
         pos = info["pos"].astype(np.float64)
         for e in range(3):
             for i in range(9):
-                distance = {j: np.hypot(*(pos[e, i, :2] - pos[e, j, :2])) for j in range(9) if j != i}
+                distance = {
+                    j: np.hypot(*(pos[e, i, :2] - pos[e, j, :2])) for j in range(9) if j != i
+                }
                 in_range = sorted((d, j) for j, d in distance.items() if d < env.comm_range)
                 heard = {j for _, j in in_range[:comm_neighbours]}
                 assert set(np.flatnonzero(info["adj"][e, i])) == heard
 
 
 def test_on_3_uavs_the_neighbour_cap_never_cuts_a_link():
-    """So training on 3 UAVs sees the plain comm graph; a cap of 1 does cut links, so the comparison can fail."""
+    """So training on 3 UAVs sees the plain comm graph; a cap of 1 does cut links, so the comparison
+    can fail."""
+
     def graphs(**kwargs):
         env = WargameEnv(num_agents=3, num_envs=64, seed=2, **kwargs)
         env.reset()
         return np.stack([env.step(random_actions(env, t))[4]["adj"] for t in range(10)])
 
-    default, uncapped = graphs(), graphs(comm_neighbours=2 ** 20)
+    default, uncapped = graphs(), graphs(comm_neighbours=2**20)
     assert default.any() and np.array_equal(default, uncapped)
     assert not np.array_equal(graphs(comm_neighbours=1), uncapped)
 
@@ -265,7 +297,9 @@ def test_rollout_says_where_the_uavs_end():
 @pytest.mark.parametrize("suffix", ["png", "gif"])
 def test_render_episode_writes_a_picture(tmp_path, suffix):
     env = WargameEnv(num_agents=3, max_steps=8)
-    frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0, record_frames=True)["frames"]
+    frames = env_wargame.rollout(
+        env, lambda obs, info: env.oracle_actions(), seed=0, record_frames=True
+    )["frames"]
     assert len(frames) == 9
     path = env_wargame.render_episode(frames, str(tmp_path / f"episode.{suffix}"))
     with open(path, "rb") as f:
@@ -284,7 +318,9 @@ def test_min_cost_matching_greedy_beyond_exact_size_is_a_permutation():
 
 def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, monkeypatch):
     picture = tmp_path / "demo.png"
-    monkeypatch.setattr("sys.argv", ["env_wargame.py", "--episodes", "4", "--picture", str(picture)])
+    monkeypatch.setattr(
+        "sys.argv", ["env_wargame.py", "--episodes", "4", "--picture", str(picture)]
+    )
     env_wargame._main()
     out = capsys.readouterr().out
     assert "oracle" in out and "random" in out and "env-steps/s" in out

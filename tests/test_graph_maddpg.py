@@ -1,4 +1,5 @@
-"""Graph MADDPG's invariants: shared weights, permutation equivariance, isolated UAVs, any number of UAVs."""
+"""Graph MADDPG's invariants: shared weights, permutation equivariance, isolated UAVs, any number of
+UAVs."""
 
 import contextlib
 import os
@@ -10,7 +11,8 @@ import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
 
-graph = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg_module")  # definitions only
+# definitions only
+graph = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg_module")
 OBS, ACT, HIDDEN, TAPS = 38, 3, 16, 3
 
 
@@ -46,7 +48,9 @@ def test_actor_and_critic_are_permutation_equivariant(n):
     S = graph["normalized_adjacency"](adj, "cpu")
     S_perm = graph["normalized_adjacency"](adj[:, perm][:, :, perm], "cpu")
     assert torch.allclose(actor(obs, S)[0][:, perm], actor(obs[:, perm], S_perm)[0], atol=1e-5)
-    assert torch.allclose(critic(obs, actions)[:, perm], critic(obs[:, perm], actions[:, perm]), atol=1e-5)
+    assert torch.allclose(
+        critic(obs, actions)[:, perm], critic(obs[:, perm], actions[:, perm]), atol=1e-5
+    )
 
 
 def test_isolated_uav_gets_a_finite_action_from_its_own_features():
@@ -58,21 +62,28 @@ def test_isolated_uav_gets_a_finite_action_from_its_own_features():
     changed = obs.clone()
     changed[:, 0] += 1.0
     assert not torch.allclose(actor(changed, no_edges)[0][:, 0], actions[:, 0])  # tap 0 still acts
-    assert torch.equal(actor(changed, no_edges)[0][:, 1:], actions[:, 1:])  # and nothing else reaches the others
+    # and nothing else reaches the others
+    assert torch.equal(actor(changed, no_edges)[0][:, 1:], actions[:, 1:])
 
 
 def test_same_weights_act_for_3_and_9_uavs():
     actor, critic = networks()
     for n in (3, 9):
         obs = torch.randn(2, n, OBS)
-        assert actor(obs, graph["normalized_adjacency"](random_graph(2, n), "cpu"))[0].shape == (2, n, ACT)
+        assert actor(obs, graph["normalized_adjacency"](random_graph(2, n), "cpu"))[0].shape == (
+            2,
+            n,
+            ACT,
+        )
         assert critic(obs, torch.rand(2, n, ACT)).shape == (2, n)
 
 
 def test_critic_rows_match_the_plain_call():
     _, critic = networks()
     obs, actions = torch.randn(5, 4, OBS), torch.rand(5, 4, ACT)
-    assert torch.allclose(critic(obs, actions.unsqueeze(1).expand(5, 4, 4, ACT)), critic(obs, actions), atol=1e-6)
+    assert torch.allclose(
+        critic(obs, actions.unsqueeze(1).expand(5, 4, 4, ACT)), critic(obs, actions), atol=1e-6
+    )
 
 
 def test_actor_gradient_of_q_i_comes_only_through_a_i():
@@ -89,5 +100,10 @@ def test_actor_gradient_of_q_i_comes_only_through_a_i():
 
 def test_trains_directly_on_six_uavs(tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert run_in_process("graph_maddpg", *TINY, "--num-agents", "6", "--output-dir", str(tmp_path)) == 0
+        assert (
+            run_in_process(
+                "graph_maddpg", *TINY, "--num-agents", "6", "--output-dir", str(tmp_path)
+            )
+            == 0
+        )
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["num_agents"] == 6

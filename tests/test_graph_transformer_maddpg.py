@@ -1,4 +1,5 @@
-"""The paper's method: attention confined to the graph, permutation equivariance, GRU states, ablations, any N."""
+"""The paper's method: attention confined to the graph, permutation equivariance, GRU states,
+ablations, any N."""
 
 import contextlib
 import os
@@ -10,7 +11,8 @@ import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
 
-gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")  # definitions only
+# definitions only
+gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")
 OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, gt["Args"].hidden_dim, 3, gt["Args"].heads
 SIZES = (OBS, ACT, HIDDEN, TAPS, HEADS)
 
@@ -35,13 +37,16 @@ def test_attention_weights_sum_to_one_over_neighbours_and_self_only():
     assert torch.allclose(weights.sum(dim=2), torch.ones(8, 6, HEADS), atol=1e-6)
     allowed = torch.as_tensor(adj) | torch.eye(6, dtype=torch.bool)
     assert torch.all(weights[~allowed] == 0)
-    assert torch.allclose(weights[:, 4, 4], torch.ones(8, HEADS))  # an isolated UAV attends to itself alone
+    # an isolated UAV attends to itself alone
+    assert torch.allclose(weights[:, 4, 4], torch.ones(8, HEADS))
 
 
 def test_edge_features_are_offsets_and_distances():
     pos = np.array([[[0.0, 0.0, 0.1], [0.3, 0.4, 0.5]]], dtype=np.float32)
     graph = gt["make_graph"](np.zeros((1, 2, 2), dtype=bool), pos, "cpu")
-    assert torch.allclose(graph["edges"][0, 0, 1], torch.tensor([0.3, 0.4, 0.4, 0.41**0.5]), atol=1e-6)
+    assert torch.allclose(
+        graph["edges"][0, 0, 1], torch.tensor([0.3, 0.4, 0.4, 0.41**0.5]), atol=1e-6
+    )
     assert torch.all(graph["mask"][0] == torch.eye(2, dtype=torch.bool))
 
 
@@ -56,7 +61,9 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
     graph_perm = gt["make_graph"](adj[:, perm][:, :, perm], pos[:, perm], "cpu")
     a, _, h_next = actor(obs, graph, h)
     a_perm, _, h_next_perm = actor(obs[:, perm], graph_perm, h[:, perm])
-    assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(h_next[:, perm], h_next_perm, atol=1e-5)
+    assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(
+        h_next[:, perm], h_next_perm, atol=1e-5
+    )
     q, _ = critic(obs, actions, torch.as_tensor(pos), h)
     q_perm, _ = critic(obs[:, perm], actions[:, perm], torch.as_tensor(pos[:, perm]), h[:, perm])
     assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
@@ -64,8 +71,10 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
 
 @pytest.mark.parametrize("transformer", [True, False])
 def test_eq8_rows_give_the_q_i_and_gradient_of_the_loop_over_agents(transformer):
-    """q_own_action runs N graphs per sample, and the GRU and head at node i of row i only: it must give the loop
-    over i of a critic call on the joint action with a_i new, the same values and the same gradient to a_i."""
+    """q_own_action runs N graphs per sample, and the GRU and head at node i of row i only: it must
+    give the loop over i of a critic call on the joint action with a_i new, the same values and the
+    same gradient to a_i.
+    """
     torch.manual_seed(0)
     critic = gt["Critic"](*SIZES, transformer)
     obs, _, pos = random_world(5, 4)
@@ -75,7 +84,7 @@ def test_eq8_rows_give_the_q_i_and_gradient_of_the_loop_over_agents(transformer)
     (grad_rows,) = torch.autograd.grad(rows.sum(), new)
     loop = []
     for i in range(4):
-        joint = torch.cat([stored[:, :i], new[:, i:i + 1], stored[:, i + 1:]], dim=1)
+        joint = torch.cat([stored[:, :i], new[:, i : i + 1], stored[:, i + 1 :]], dim=1)
         loop.append(critic(obs, joint, pos, h)[0][:, i])
     (grad_loop,) = torch.autograd.grad(torch.stack(loop, dim=1).sum(), new)
     assert torch.allclose(rows, torch.stack(loop, dim=1), atol=1e-5)
@@ -96,19 +105,27 @@ def test_no_rnn_ignores_the_state():
     torch.manual_seed(0)
     actor, critic = gt["Actor"](*SIZES, True, False), gt["Critic"](*SIZES, True, False)
     obs, adj, pos = random_world(3, 3)
-    graph, actions, h = gt["make_graph"](adj, pos, "cpu"), torch.rand(3, 3, ACT), torch.randn(3, 3, HIDDEN)
+    graph, actions, h = (
+        gt["make_graph"](adj, pos, "cpu"),
+        torch.rand(3, 3, ACT),
+        torch.randn(3, 3, HIDDEN),
+    )
     assert torch.equal(actor(obs, graph, torch.zeros_like(h))[0], actor(obs, graph, h)[0])
     pos = torch.as_tensor(pos)
-    assert torch.equal(critic(obs, actions, pos, torch.zeros_like(h))[0], critic(obs, actions, pos, h)[0])
+    assert torch.equal(
+        critic(obs, actions, pos, torch.zeros_like(h))[0], critic(obs, actions, pos, h)[0]
+    )
 
 
 def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
-    """A GRU state is tanh-bounded: with Q of order -36 here it saturates, and Q would stop reading the actions."""
+    """A GRU state is tanh-bounded: with Q of order -36 here it saturates, and Q would stop reading
+    the actions."""
     torch.manual_seed(0)
     critic = gt["Critic"](*SIZES)
-    with torch.no_grad():  # gates z -> 0 and candidate n -> 1: the next state is 1 whatever the input
-        critic.rnn.bias_ih[HIDDEN:2 * HIDDEN] = -50.0
-        critic.rnn.bias_ih[2 * HIDDEN:] = 50.0
+    # gates z -> 0 and candidate n -> 1: the next state is 1 whatever the input
+    with torch.no_grad():
+        critic.rnn.bias_ih[HIDDEN : 2 * HIDDEN] = -50.0
+        critic.rnn.bias_ih[2 * HIDDEN :] = 50.0
     obs, _, pos = random_world(4, 3)
     actions = torch.rand(4, 3, ACT, requires_grad=True)
     q, state = critic(obs, actions, torch.as_tensor(pos), torch.zeros(4, 3, HIDDEN))
@@ -132,14 +149,22 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
     assert buffer["pos"].shape == (args.buffer_size, 3, 3) and buffer["adj"].dtype == bool
 
 
-@pytest.mark.parametrize("flag, filter_in, recurrent", [("--no-actor-transformer", "actor", True),
-                                                        ("--no-critic-transformer", "critic", True),
-                                                        ("--no-rnn", None, False)])
+@pytest.mark.parametrize(
+    "flag, filter_in, recurrent",
+    [
+        ("--no-actor-transformer", "actor", True),
+        ("--no-critic-transformer", "critic", True),
+        ("--no-rnn", None, False),
+    ],
+)
 def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, recurrent, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        run = run_for_globals("graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path))
+        run = run_for_globals(
+            "graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)
+        )
     for name in ("actor", "critic"):
-        layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]  # the run's own classes
+        # the run's own classes
+        layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]
         assert isinstance(run[name].embed, layer) and isinstance(run[name].core, layer), name
         assert run[name].recurrent == recurrent, name
     assert run["gradient_steps"] > 0

@@ -1,4 +1,5 @@
-"""MADDPG's invariants: decentralised actors, centralised critics, per-agent gradients, and that it learns."""
+"""MADDPG's invariants: decentralised actors, centralised critics, per-agent gradients, and that it
+learns."""
 
 import contextlib
 import os
@@ -9,7 +10,8 @@ import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
 
-maddpg = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg_module")  # definitions only, no training
+# definitions only, no training
+maddpg = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg_module")
 N, OBS, ACT = 3, 38, 3
 
 
@@ -50,7 +52,8 @@ def test_critic_is_centralised_with_one_q_per_agent():
 
 
 def test_actor_gradient_of_q_i_reaches_only_actor_i():
-    """The actor loss of agent i puts mu_i(o_i) into the joint action and keeps the others' stored actions."""
+    """The actor loss of agent i puts mu_i(o_i) into the joint action and keeps the others' stored
+    actions."""
     actor, critic = networks()
     obs, stored = torch.randn(8, N, OBS), torch.rand(8, N, ACT) * 2 - 1
     new_actions = actor(obs)[0]
@@ -72,28 +75,52 @@ def test_gradient_clip_is_per_agent():
         param.grad[1:] *= 1e-4
     small_before = [p.grad[1].clone() for p in actor.parameters()]
     maddpg["clip_grad_norm_per_agent_"](actor, 0.5)
-    agent_norm = lambda a: torch.sqrt(sum(p.grad[a].pow(2).sum() for p in actor.parameters()))  # noqa: E731
+    agent_norm = lambda a: torch.sqrt(
+        sum(p.grad[a].pow(2).sum() for p in actor.parameters())
+    )  # noqa: E731
     assert agent_norm(0) == pytest.approx(0.5, rel=1e-4)
     assert all(torch.equal(p.grad[1], b) for p, b in zip(actor.parameters(), small_before))
 
 
 def test_other_num_agents_checkpoint_is_refused(trained_run, tmp_path, capsys):
     checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
-    code = run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--num-agents", "6",
-                          "--output-dir", str(tmp_path))
+    code = run_in_process(
+        "maddpg",
+        "--eval-only",
+        "--checkpoint",
+        checkpoint,
+        "--num-agents",
+        "6",
+        "--output-dir",
+        str(tmp_path),
+    )
     assert code == 2
     assert "was trained with 3 UAVs" in capsys.readouterr().err
 
 
 def test_zero_shot_flag_is_refused(tmp_path, capsys):
-    assert run_in_process("maddpg", *TINY, "--eval-num-agents", "6", "--output-dir", str(tmp_path)) == 2
+    assert (
+        run_in_process("maddpg", *TINY, "--eval-num-agents", "6", "--output-dir", str(tmp_path))
+        == 2
+    )
     assert "cannot evaluate on other UAV counts" in capsys.readouterr().err
 
 
 def test_short_training_beats_random_clearly(tmp_path):
-    """About 30 s of CPU: 2,200 update rounds (4 per 100 env steps, to learn in fewer steps) must clear random."""
-    flags = ["--total-episodes", "2400", "--learning-starts", "5000", "--update-every", "25",
-             "--eval-episodes", "50", "--output-dir", str(tmp_path)]
+    """About 30 s of CPU: 2,200 update rounds (4 per 100 env steps, to learn in fewer steps) must
+    clear random."""
+    flags = [
+        "--total-episodes",
+        "2400",
+        "--learning-starts",
+        "5000",
+        "--update-every",
+        "25",
+        "--eval-episodes",
+        "50",
+        "--output-dir",
+        str(tmp_path),
+    ]
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process("maddpg", *flags) == 0
     evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))

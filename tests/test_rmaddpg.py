@@ -1,4 +1,5 @@
-"""R-MADDPG's invariants: recurrent states reset at each episode, stored with every transition, ablations work."""
+"""R-MADDPG's invariants: recurrent states reset at each episode, stored with every transition,
+ablations work."""
 
 import contextlib
 import os
@@ -16,42 +17,53 @@ N, OBS, ACT, HIDDEN = 3, 38, 3, 16
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
-    """The globals of a tiny training run: its buffer holds every transition (TINY never wraps the ring)."""
+    """The globals of a tiny training run: its buffer holds every transition (TINY never wraps the
+    ring)."""
     out = tmp_path_factory.mktemp("rmaddpg")
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        return run_for_globals("rmaddpg", *TINY, "--hidden-dim", str(HIDDEN), "--output-dir", str(out))
+        return run_for_globals(
+            "rmaddpg", *TINY, "--hidden-dim", str(HIDDEN), "--output-dir", str(out)
+        )
 
 
 def test_stored_states_have_the_buffer_layout(finished):
     buffer, args = finished["buffer"], finished["args"]
     for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h"):
-        assert buffer[key].shape == (args.buffer_size, N, HIDDEN) and buffer[key].dtype == np.float32
+        assert (
+            buffer[key].shape == (args.buffer_size, N, HIDDEN) and buffer[key].dtype == np.float32
+        )
 
 
 def test_states_reset_to_zero_at_every_episode_start(finished):
     buffer, args = finished["buffer"], finished["args"]
     filled = finished["buffer_filled"]
-    step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps  # the ring is written copy by copy
+    # the ring is written copy by copy
+    step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
     first, later = step_in_episode == 0, step_in_episode > 0
     for key in ("actor_h", "critic_h"):
         assert np.all(buffer[key][:filled][first] == 0), key
-        assert np.all(np.abs(buffer[key][:filled][later]).sum(axis=(1, 2)) > 0), key  # carried within the episode
+        # carried within the episode
+        assert np.all(np.abs(buffer[key][:filled][later]).sum(axis=(1, 2)) > 0), key
     for key in ("next_target_actor_h", "next_target_critic_h"):
-        assert np.all(np.abs(buffer[key][:filled]).sum(axis=(1, 2)) > 0), key  # the state after a step is never 0
+        # the state after a step is never 0
+        assert np.all(np.abs(buffer[key][:filled]).sum(axis=(1, 2)) > 0), key
 
 
 def test_stored_states_chain_through_the_episode(finished):
-    """Before the first update the actor is still its initial self, so the stored states can be recomputed."""
+    """Before the first update the actor is still its initial self, so the stored states can be
+    recomputed."""
     buffer, args = finished["buffer"], finished["args"]
     E = args.num_envs
     torch.manual_seed(args.seed)  # the script builds its actor first after seeding torch
     initial_actor = rmaddpg["Actor"](N, OBS, ACT, HIDDEN)
-    step = {t: slice(t * E, (t + 1) * E) for t in range(5)}  # the first episode, long before learning_starts
+    # the first episode, long before learning_starts
+    step = {t: slice(t * E, (t + 1) * E) for t in range(5)}
     h = torch.zeros(E, N, HIDDEN)
     for t in range(4):
         assert np.allclose(buffer["actor_h"][step[t]], h.numpy(), atol=1e-6)
         h = initial_actor(torch.as_tensor(buffer["obs"][step[t]]), h)[2].detach()
-        # the target actor started as a copy, so its next state is the actor's next state, stored one row earlier
+        # the target actor started as a copy, so its next state is the actor's next state, stored
+        # one row earlier
         assert np.allclose(buffer["next_target_actor_h"][step[t]], h.numpy(), atol=1e-6)
 
 
@@ -71,11 +83,15 @@ def test_no_rnn_ablation_ignores_the_state(network):
     model = rmaddpg[network](N, OBS, ACT, HIDDEN, False)
     obs, actions = torch.randn(4, N, OBS), torch.rand(4, N, ACT)
     inputs = (obs,) if network == "Actor" else (obs, actions)
-    zero, other = model(*inputs, torch.zeros(4, N, HIDDEN)), model(*inputs, torch.randn(4, N, HIDDEN))
+    zero, other = model(*inputs, torch.zeros(4, N, HIDDEN)), model(
+        *inputs, torch.randn(4, N, HIDDEN)
+    )
     assert torch.equal(zero[0], other[0])
     recurrent = rmaddpg[network](N, OBS, ACT, HIDDEN, True)
-    assert not torch.equal(recurrent(*inputs, torch.zeros(4, N, HIDDEN))[0],
-                           recurrent(*inputs, torch.randn(4, N, HIDDEN))[0])
+    assert not torch.equal(
+        recurrent(*inputs, torch.zeros(4, N, HIDDEN))[0],
+        recurrent(*inputs, torch.randn(4, N, HIDDEN))[0],
+    )
 
 
 @pytest.mark.parametrize("flag", ["--no-actor-rnn", "--no-critic-rnn"])
@@ -85,7 +101,8 @@ def test_ablation_flags_train(flag, tmp_path):
 
 
 def test_gru_cell_matches_torch_gru_cell():
-    """AgentGRUCell is torch.nn.GRUCell per agent; check agent 1 against torch's own cell with its weights."""
+    """AgentGRUCell is torch.nn.GRUCell per agent; check agent 1 against torch's own cell with its
+    weights."""
     torch.manual_seed(0)
     cell = rmaddpg["AgentGRUCell"](N, 5, 4)
     reference = torch.nn.GRUCell(5, 4)

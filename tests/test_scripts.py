@@ -1,4 +1,5 @@
-"""What every algorithm script promises its user: outputs, determinism, --eval-only, clear errors, Ctrl-C safety."""
+"""What every algorithm script promises its user: outputs, determinism, --eval-only, clear errors,
+Ctrl-C safety."""
 
 import csv
 import os
@@ -16,9 +17,21 @@ import torch
 from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
 from env_wargame import WargameEnv
 
-EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score", "success_rate",
-             "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections", "target_gap_at_end",
-             "speed_at_end", "decision_ms"}
+EVAL_KEYS = {
+    "num_agents",
+    "episodes",
+    "return_per_agent",
+    "team_return",
+    "normalized_score",
+    "success_rate",
+    "steps_to_goal_mean",
+    "steps_to_goal_std",
+    "collisions",
+    "detections",
+    "target_gap_at_end",
+    "speed_at_end",
+    "decision_ms",
+}
 
 
 def read_progress(run_dir):
@@ -30,7 +43,14 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
     done = run_subprocess(algorithm, *TINY, "--output-dir", str(tmp_path), timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     run_dir = only_run_dir(tmp_path)
-    for name in ("args.json", "progress.csv", "learning_curve.png", "model.pt", "eval.json", "trajectory.png"):
+    for name in (
+        "args.json",
+        "progress.csv",
+        "learning_curve.png",
+        "model.pt",
+        "eval.json",
+        "trajectory.png",
+    ):
         assert os.path.isfile(os.path.join(run_dir, name)), name
     rows = read_progress(run_dir)
     assert int(rows[-1]["episode"]) == 32 and int(rows[-1]["global_step"]) == 32 * 25
@@ -46,7 +66,8 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
 def test_help_lists_every_field_with_its_docstring(algorithm):
     docs = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["field_docs"]()
     done = run_subprocess(algorithm, "--help", timeout=60)
-    assert done.returncode == 0, done.stderr[-2000:]  # a literal % in a docstring once broke argparse here
+    # a literal % in a docstring once broke argparse here
+    assert done.returncode == 0, done.stderr[-2000:]
     text = "".join(done.stdout.split())  # argparse rewraps the lines
     for name, doc in docs.items():
         assert f"--{name.replace('_', '-')}" in text and "".join(doc.split()) in text, name
@@ -63,27 +84,50 @@ def test_same_seed_same_progress(algorithm, trained_run, tmp_path):
     assert run_in_process(algorithm, *TINY, "--output-dir", str(tmp_path)) == 0
     first, second = read_progress(trained_run(algorithm)), read_progress(only_run_dir(tmp_path))
     clock = {"sps", "wall_time"}
-    assert [{k: v for k, v in r.items() if k not in clock} for r in first] == \
-           [{k: v for k, v in r.items() if k not in clock} for r in second]
+    assert [{k: v for k, v in r.items() if k not in clock} for r in first] == [
+        {k: v for k, v in r.items() if k not in clock} for r in second
+    ]
 
 
 def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tmp_path):
     run_dir = trained_run(algorithm)
-    code = run_in_process(algorithm, "--eval-only", "--checkpoint", os.path.join(run_dir, "model.pt"),
-                          "--output-dir", str(tmp_path))
+    code = run_in_process(
+        algorithm,
+        "--eval-only",
+        "--checkpoint",
+        os.path.join(run_dir, "model.pt"),
+        "--output-dir",
+        str(tmp_path),
+    )
     assert code == 0
     again = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     original = read_json(os.path.join(run_dir, "eval.json"))
-    for key in ("team_return", "normalized_score", "success_rate", "return_per_agent", "collisions"):
+    for key in (
+        "team_return",
+        "normalized_score",
+        "success_rate",
+        "return_per_agent",
+        "collisions",
+    ):
         assert again[key] == original[key], key
-    assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))  # nothing was trained
+    # nothing was trained
+    assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
 def test_zero_shot_evaluation_round_trip(script, trained_run, tmp_path):
     checkpoint = os.path.join(trained_run(script), "model.pt")
-    code = run_in_process(script, "--eval-only", "--checkpoint", checkpoint, "--eval-num-agents", "6", "9",
-                          "--output-dir", str(tmp_path))
+    code = run_in_process(
+        script,
+        "--eval-only",
+        "--checkpoint",
+        checkpoint,
+        "--eval-num-agents",
+        "6",
+        "9",
+        "--output-dir",
+        str(tmp_path),
+    )
     assert code == 0
     evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     assert evaluation["num_agents"] == 3 and set(evaluation["by_num_agents"]) == {"6", "9"}
@@ -97,17 +141,26 @@ def fake_checkpoint(path, variant, num_agents=3):
     return str(path)
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--total-episodes", "0"], "--total-episodes must be a positive integer"),
-    (["--num-agents", "-2"], "--num-agents must be a positive integer"),
-    (["--batch-size", "4096", "--buffer-size", "1000"], "--batch-size 4096 is larger than --buffer-size 1000"),
-    (["--learning-starts", "10", "--batch-size", "64"], "--learning-starts 10 must be at least --batch-size 64"),
-    (["--tau", "0"], "--tau must be in (0, 1]"),
-    (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
-    (["--num-envs", "many"], "invalid int value: 'many'"),
-    (["--eval-only"], "--eval-only needs --checkpoint PATH"),
-    (["--eval-only", "--checkpoint", "missing.pt"], "checkpoint missing.pt does not exist"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--total-episodes", "0"], "--total-episodes must be a positive integer"),
+        (["--num-agents", "-2"], "--num-agents must be a positive integer"),
+        (
+            ["--batch-size", "4096", "--buffer-size", "1000"],
+            "--batch-size 4096 is larger than --buffer-size 1000",
+        ),
+        (
+            ["--learning-starts", "10", "--batch-size", "64"],
+            "--learning-starts 10 must be at least --batch-size 64",
+        ),
+        (["--tau", "0"], "--tau must be in (0, 1]"),
+        (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
+        (["--num-envs", "many"], "invalid int value: 'many'"),
+        (["--eval-only"], "--eval-only needs --checkpoint PATH"),
+        (["--eval-only", "--checkpoint", "missing.pt"], "checkpoint missing.pt does not exist"),
+    ],
+)
 def test_bad_arguments_fail_with_one_sentence(algorithm, flags, message, tmp_path, capsys):
     assert run_in_process(algorithm, *flags, "--output-dir", str(tmp_path)) == 2
     err = capsys.readouterr().err
@@ -118,14 +171,24 @@ def test_bad_arguments_fail_with_one_sentence(algorithm, flags, message, tmp_pat
 def test_checkpoint_of_another_variant_is_refused(algorithm, tmp_path, capsys):
     other = "graph_maddpg" if algorithm != "graph_maddpg" else "maddpg"
     path = fake_checkpoint(tmp_path / "other.pt", other)
-    assert run_in_process(algorithm, "--eval-only", "--checkpoint", path, "--output-dir", str(tmp_path / "o")) == 2
+    assert (
+        run_in_process(
+            algorithm, "--eval-only", "--checkpoint", path, "--output-dir", str(tmp_path / "o")
+        )
+        == 2
+    )
     assert f"was trained by {other}.py, not {algorithm}.py" in capsys.readouterr().err
 
 
 def test_unreadable_checkpoint_is_refused(algorithm, tmp_path, capsys):
     path = tmp_path / "broken.pt"
     path.write_bytes(b"not a checkpoint")
-    assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)) == 2
+    assert (
+        run_in_process(
+            algorithm, "--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)
+        )
+        == 2
+    )
     assert "cannot read checkpoint" in capsys.readouterr().err
 
 
@@ -141,24 +204,44 @@ class RunsACommand:
 
 @pytest.mark.parametrize("contents", ["code", "no args"])
 def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(contents, tmp_path, capsys):
-    """The loading block is shared (tests/test_variants.py), so maddpg.py stands for all four scripts."""
+    """The loading block is shared (tests/test_variants.py), so maddpg.py stands for all four
+    scripts."""
     marker, path = tmp_path / "the command ran", tmp_path / "evil.pt"
     payload = {"variant": "maddpg", "args": {"num_agents": 3, "x": RunsACommand(marker)}}
     torch.save(payload if contents == "code" else {"variant": "maddpg"}, path)
-    assert run_in_process("maddpg", "--eval-only", "--checkpoint", str(path), "--output-dir",
-                          str(tmp_path / "out")) == 2
+    assert (
+        run_in_process(
+            "maddpg",
+            "--eval-only",
+            "--checkpoint",
+            str(path),
+            "--output-dir",
+            str(tmp_path / "out"),
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert not marker.exists() and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert ("cannot read checkpoint" if contents == "code" else "is not a checkpoint written by") in err
+    assert (
+        "cannot read checkpoint" if contents == "code" else "is not a checkpoint written by"
+    ) in err
 
 
 def stop_training(algorithm, tmp_path, stop, **popen):
-    """Start a long training, send `stop` once it has logged a few episodes; check that it saved and exited 130."""
+    """Start a long training, send `stop` once it has logged a few episodes; check that it saved and
+    exited 130."""
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
-    process = subprocess.Popen([sys.executable, str(ROOT / f"{algorithm}.py"), *flags], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / f"{algorithm}.py"), *flags],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **popen,
+    )
     deadline = time.time() + 120
-    while time.time() < deadline:  # wait until training has logged a few episodes and made update rounds
+    # wait until training has logged a few episodes and made update rounds
+    while time.time() < deadline:
         logs = [os.path.join(tmp_path, run, "progress.csv") for run in os.listdir(tmp_path)]
         if logs and os.path.exists(logs[0]) and len(read_progress(os.path.dirname(logs[0]))) >= 5:
             break
@@ -179,16 +262,20 @@ def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_kill_and_ctrl_c_of_a_background_run_save_too(stop, tmp_path):
-    """`python maddpg.py &` in a script starts it with SIGINT ignored; `kill` and Slurm's time limit send SIGTERM.
-    One script is enough: the block that handles them is the same in all four (tests/test_variants.py)."""
-    ignore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731, what `&` does
+    """`python maddpg.py &` in a script starts it with SIGINT ignored; `kill` and Slurm's time limit
+    send SIGTERM. One script is enough: the block that handles them is the same in all four
+    (tests/test_variants.py).
+    """
+    ignore_sigint = lambda: signal.signal(
+        signal.SIGINT, signal.SIG_IGN
+    )  # noqa: E731, what `&` does
     stop_training("maddpg", tmp_path, stop, preexec_fn=ignore_sigint)
 
 
 def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_path, monkeypatch):
-    """cffi swallows an exception raised inside a C callback, such as pymunk freeing the old space at each reset, so
-    a handler that raised KeyboardInterrupt there let the run go on (CI caught it once). Here the signal lands there
-    on purpose, on the third reset."""
+    """cffi swallows an exception raised inside a C callback, such as pymunk freeing the old space
+    at each reset, so a handler that raised KeyboardInterrupt there let the run go on (CI caught it
+    once). Here the signal lands there on purpose, on the third reset."""
     ffi, reset, resets = cffi.FFI(), WargameEnv.reset, []
 
     def reset_with_a_signal_inside_a_callback(self, *args, **kwargs):
@@ -200,6 +287,11 @@ def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_p
         return reset(self, *args, **kwargs)
 
     monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal_inside_a_callback)
-    assert run_in_process("maddpg", *TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)) == 130
-    assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 3  # it finished the episode, no more
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # and gave the handlers back before it exited
+    assert (
+        run_in_process("maddpg", *TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path))
+        == 130
+    )
+    # it finished the episode, no more
+    assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 3
+    # and gave the handlers back before it exited
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL

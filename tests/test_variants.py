@@ -8,13 +8,17 @@ import pytest
 from conftest import ALGORITHMS, ROOT, changed_lines
 
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
-DIFF_BUDGETS = {("maddpg", "rmaddpg"): 90, ("maddpg", "graph_maddpg"): 120,
-                ("graph_maddpg", "graph_transformer_maddpg"): 150}
+DIFF_BUDGETS = {
+    ("maddpg", "rmaddpg"): 90,
+    ("maddpg", "graph_maddpg"): 120,
+    ("graph_maddpg", "graph_transformer_maddpg"): 150,
+}
 """changed lines (`diff a.py b.py | grep -c '^[<>]'`) each pair may use, from the issues"""
 
 
 def blocks(script):
-    """[(kind, title, text)] for every marked block: a marker line and all lines up to the next marker."""
+    """[(kind, title, text)] for every marked block: a marker line and all lines up to the next
+    marker."""
     found = []
     for line in (ROOT / f"{script}.py").read_text().splitlines():
         match = MARKER.match(line)
@@ -40,7 +44,9 @@ def test_maddpg_marks_its_shared_and_algorithm_blocks():
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a != "maddpg"])
 def test_shared_blocks_are_identical_to_maddpg(script):
     reference, variant = shared_blocks("maddpg"), shared_blocks(script)
-    assert [t for t, _ in variant] == [t for t, _ in reference], "shared blocks added, removed or reordered"
+    assert [t for t, _ in variant] == [
+        t for t, _ in reference
+    ], "shared blocks added, removed or reordered"
     for (title, text), (_, other) in zip(reference, variant):
         assert other == text, f"'# TRY NOT TO MODIFY: {title}' differs from maddpg.py"
 
