@@ -48,22 +48,10 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
     "GT on actor": ("graph_transformer_maddpg", ["--no-critic-transformer", *ZERO_SHOT]),
     "GT on critic and actor": ("graph_transformer_maddpg", ZERO_SHOT),
 }
-QUICK = [
-    "--total-episodes",
-    "64",
-    "--learning-starts",
-    "256",
-    "--batch-size",
-    "64",
-    "--buffer-size",
-    "2000",
-    "--update-every",
-    "50",
-    "--eval-episodes",
-    "4",
-    "--eval-max-steps",
-    "20",
-]
+QUICK = (
+    "--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
+    " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20"
+).split()
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""
 # Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
 PAPER_TABLE_1 = {
@@ -254,7 +242,7 @@ COST_ROWS = {  # each script at its defaults, and the paper's Eq. (8) actor loss
         ["--no-centralised-gradient"],
     ),
 }
-COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 4, 4
+COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 24, 4
 """progress.csv rows (one per batch of episodes of all env copies) timed before and after learning
 starts"""
 
@@ -281,29 +269,18 @@ def update_cost(script, flags, num_agents, folder):
     steps_per_row = defaults["num_envs"] * defaults["max_steps"]
     acting_rows = max(COST_ROWS_OF_ACTING + 1, -(-defaults["batch_size"] // steps_per_row))
     rows = acting_rows + 1 + COST_ROWS_OF_UPDATES  # the first row with updates only warms them up
-    cmd = [
-        sys.executable,
-        f"{script}.py",
-        *flags,
-        "--num-agents",
-        str(num_agents),
-        "--total-episodes",
-        str(rows * defaults["num_envs"]),
-        "--learning-starts",
-        str(acting_rows * steps_per_row),
-        "--eval-episodes",
-        "1",
-        "--eval-max-steps",
-        "2",
-        "--output-dir",
-        folder,
-    ]
+    budget = (
+        f"--num-agents {num_agents} --total-episodes {rows * defaults['num_envs']} "
+        f"--learning-starts {acting_rows * steps_per_row} --eval-episodes 1 --eval-max-steps 2"
+    )
+    cmd = [sys.executable, f"{script}.py", *flags, *budget.split(), "--no-capture-gif"]
+    cmd += ["--output-dir", folder]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     with open(glob.glob(os.path.join(folder, "*", "progress.csv"))[0]) as f:
         # seconds per row
         wall = np.diff([0.0] + [float(r["wall_time"]) for r in csv.DictReader(f)])
-    acting = float(np.median(wall[1:acting_rows]))  # the first row pays torch's first calls
-    with_updates = float(np.median(wall[acting_rows + 1 :]))
+    acting = float(np.mean(wall[1:acting_rows]))  # the first row pays torch's first calls
+    with_updates = float(np.mean(wall[acting_rows + 1 :]))
     rounds_per_row = steps_per_row / defaults["update_every"]
     return 1000 * (with_updates - acting) / rounds_per_row, steps_per_row / acting
 
@@ -364,16 +341,16 @@ def evaluations_at(args, variant, num_agents, seeds):
 
 def steps_cell(evaluations, score=False):
     """Mean ± std over seeds of the steps to reach the goal, with the success fraction (and the
-    normalised score)."""
+    normalised score and the fraction of targets covered at the last step, where recorded)."""
     if not evaluations:
         return "-"
     steps = mean_std([e["steps_to_goal_mean"] for e in evaluations], 1)
     cell = f"{steps} ({np.mean([e['success_rate'] for e in evaluations]):.2f})"
-    return (
-        cell + f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}"
-        if score
-        else cell
-    )
+    if not score:
+        return cell
+    cell += f", score {mean_std([e['normalized_score'] for e in evaluations], 2)}"
+    covered = [e.get("coverage_at_end") for e in evaluations]
+    return cell if None in covered else cell + f", covered {mean_std(covered, 2)}"
 
 
 def end_cell(evaluations):
@@ -390,7 +367,7 @@ def end_cell(evaluations):
 def table(args, variants, seeds):
     head = (
         "| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | "
-        "N = 6, and score | N = 9, and score | score (N = 3) | "
+        "N = 6: steps, score, targets covered | N = 9: the same | score (N = 3) | "
         "at the end, N = 3: target gap, speed | decision ms | training s | "
         "env-steps/s |"
     )

@@ -517,13 +517,16 @@ def rollout(env, act_fn, seed, record_frames=False):
     detections [E] (summed over steps); where the episode ends: target_gap_at_end
     [E, N] (each target to its nearest UAV) and speed_at_end [E, N] (each UAV,
     units/s), which tell a policy that settles on the targets from one that
-    circles them; with record_frames, the frames of copy 0.
+    circles them; coverage_at_end [E] and coverage_mean [E], the fraction of
+    targets with a UAV inside the goal radius at the last step and on average
+    over the steps (success is all or nothing, coverage shows how close a policy
+    for many UAVs comes); with record_frames, the frames of copy 0.
     """
     obs, info = env.reset(seed=seed)
     E, N = env.num_envs, env.num_agents
     returns = np.zeros((E, N))
     steps_to_goal = np.full(E, np.nan)
-    collisions, detections = np.zeros(E), np.zeros(E)
+    collisions, detections, coverage_sum = np.zeros(E), np.zeros(E), np.zeros(E)
     frames = [env.frame()] if record_frames else []
     for t in range(1, env.max_steps + 1):
         obs, rewards, terminated, truncated, info = env.step(act_fn(obs, info))
@@ -531,11 +534,11 @@ def rollout(env, act_fn, seed, record_frames=False):
         steps_to_goal[np.isnan(steps_to_goal) & info["success"]] = t
         collisions += info["collisions"]
         detections += info["detected"].sum(axis=-1)
+        target_gap = np.linalg.norm(env.targets[:, None] - info["pos"][:, :, None, :2], axis=-1)
+        target_gap = target_gap.min(axis=1)  # [E, target]: to the nearest UAV
+        coverage_sum += (target_gap < env.goal_radius).mean(axis=-1)
         if record_frames:
             frames.append(env.frame())
-    target_gap = np.linalg.norm(env.targets[:, None] - info["pos"][:, :, None, :2], axis=-1).min(
-        axis=1
-    )
     return {
         "team_return": returns[:, 0],
         "return_per_agent": returns,
@@ -545,6 +548,8 @@ def rollout(env, act_fn, seed, record_frames=False):
         "detections": detections,
         "target_gap_at_end": target_gap,
         "speed_at_end": np.linalg.norm(env.vel, axis=-1),
+        "coverage_at_end": (target_gap < env.goal_radius).mean(axis=-1),
+        "coverage_mean": coverage_sum / env.max_steps,
         "frames": frames,
     }
 
@@ -563,6 +568,8 @@ def summarize(result):
         "detections": float(result["detections"].mean()),
         "target_gap_at_end": float(result["target_gap_at_end"].mean()),
         "speed_at_end": float(result["speed_at_end"].mean()),
+        "coverage_at_end": float(result["coverage_at_end"].mean()),
+        "coverage_mean": float(result["coverage_mean"].mean()),
     }
 
 
@@ -648,12 +655,12 @@ def describe(stats):
     """One printed line for an evaluation."""
     steps = "never" if stats["steps_to_goal_mean"] is None else f"{stats['steps_to_goal_mean']:.1f}"
     return (
-        f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, success "
-        f"{stats['success_rate']:.2f}, steps to goal {steps}, return per agent "
-        f"{np.mean(stats['return_per_agent']):.2f}, collisions {stats['collisions']:.2f}, "
-        "at the end "
-        f"{stats['target_gap_at_end']:.3f} from a target and {stats['speed_at_end']:.3f} units/s, "
-        f"decision {stats['decision_ms']:.3f} ms"
+        f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, "
+        f"success {stats['success_rate']:.2f}, steps to goal {steps}, targets covered "
+        f"{stats['coverage_at_end']:.2f} at the end ({stats['coverage_mean']:.2f} on average), "
+        f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
+        f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
+        f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms"
     )
 
 
@@ -744,7 +751,8 @@ def render_episode(frames, path, title=None):
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal")
-    ax.set_title(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")
+    # the figure's title, so that the colour bar cannot cut it
+    fig.suptitle(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")
     for x, y in first["radars"]:
         ax.add_patch(plt.Circle((x, y), r_lo, color="tab:red", alpha=0.15))
         ax.add_patch(

@@ -9,7 +9,6 @@ import copy
 import dataclasses
 import json
 import os
-import random
 import re
 import sys
 import time
@@ -94,7 +93,7 @@ class Args:
 
 # ALGO LOGIC: networks
 class GraphFilter(nn.Module):
-    """Y = sum_{k<K} S^k X H_k (Gama et al.): [..., N, in] -> [..., N, out], the same for all nodes."""
+    """Y = sum_{k<K} S^k X H_k (Gama et al.): [..., N, in] -> [..., N, out], the same for all."""
 
     def __init__(self, in_dim, out_dim, taps):
         super().__init__()
@@ -103,13 +102,13 @@ class GraphFilter(nn.Module):
     def forward(self, x, graph):
         out = self.taps[0](x)  # k = 0: the node's own features: an isolated UAV still acts
         for tap in self.taps[1:]:
-            x = graph @ x  # one hop further: S [..., N, N] @ X [..., N, F], dense, no graph library
+            x = graph @ x  # one hop further: S [..., N, N] @ X [..., N, F], dense
             out = out + tap(x)
         return out
 
 
 def normalized_adjacency(adj, device):
-    """S of comm graphs [batch, N, N]: each UAV averages its neighbours; an isolated UAV's row is 0."""
+    """S of comm graphs [batch, N, N]: a UAV averages its neighbours; an isolated UAV's row is 0."""
     adj = torch.as_tensor(adj, device=device).float()
     return adj / adj.sum(dim=-1, keepdim=True).clamp(min=1.0)  # by the local degree: never / 0
 
@@ -210,8 +209,10 @@ def parse_args(argv=None):
     if args.learning_starts < args.batch_size:
         fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
              f"{args.batch_size}")
-    if not (0 < args.tau <= 1 and args.gamma <= 1 and min(args.eval_num_agents, default=1) >= 1):
-        fail("--tau must be in (0, 1], --gamma in [0, 1] and --eval-num-agents positive")
+    if not (0 < args.tau <= 1 and args.gamma <= 1):
+        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
+    if min(args.eval_num_agents, default=1) < 1:
+        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
     return args
 
 
@@ -243,8 +244,6 @@ if __name__ == "__main__":
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "args.json"), "w") as f:
         json.dump(dataclasses.asdict(args), f, indent=2)
-    random.seed(args.seed)
-    np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
@@ -339,8 +338,7 @@ if __name__ == "__main__":
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                graph = normalized_adjacency(b["adj"], device)
-                new_actions, pre_tanh = actor(b["obs"], graph)  # [batch, N, act_dim]
+                new_actions, pre_tanh = actor(b["obs"], normalized_adjacency(b["adj"], device))
                 q_new = critic.q_own_action(b["obs"], b["actions"], new_actions)  # Eq. (8)
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()

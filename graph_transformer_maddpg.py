@@ -9,7 +9,6 @@ import copy
 import dataclasses
 import json
 import os
-import random
 import re
 import sys
 import time
@@ -152,10 +151,8 @@ class NodeGRU(nn.GRUCell):
         return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
 
 
-def graph_layer(transformer, in_dim, out_dim, taps, heads):
-    if transformer:
-        return GraphAttention(in_dim, out_dim, heads)
-    return GraphFilter(in_dim, out_dim, taps)
+def graph_layer(attention, n_in, n_out, taps, heads):
+    return GraphAttention(n_in, n_out, heads) if attention else GraphFilter(n_in, n_out, taps)
 
 
 def make_graph(adj, pos, device):
@@ -169,7 +166,7 @@ def make_graph(adj, pos, device):
 
 
 def normalized_adjacency(adj, device):
-    """S of comm graphs [batch, N, N]: each UAV averages its neighbours; an isolated UAV's row is 0."""
+    """S of comm graphs [batch, N, N]: a UAV averages its neighbours; an isolated UAV's row is 0."""
     adj = torch.as_tensor(adj, device=device).float()
     return adj / adj.sum(dim=-1, keepdim=True).clamp(min=1.0)  # by the local degree: never / 0
 
@@ -282,8 +279,10 @@ def parse_args(argv=None):
     if args.learning_starts < args.batch_size:
         fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
              f"{args.batch_size}")
-    if not (0 < args.tau <= 1 and args.gamma <= 1 and min(args.eval_num_agents, default=1) >= 1):
-        fail("--tau must be in (0, 1], --gamma in [0, 1] and --eval-num-agents positive")
+    if not (0 < args.tau <= 1 and args.gamma <= 1):
+        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
+    if min(args.eval_num_agents, default=1) < 1:
+        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
     return args
 
 
@@ -315,8 +314,6 @@ if __name__ == "__main__":
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "args.json"), "w") as f:
         json.dump(dataclasses.asdict(args), f, indent=2)
-    random.seed(args.seed)
-    np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)

@@ -9,7 +9,6 @@ import copy
 import dataclasses
 import json
 import os
-import random
 import re
 import sys
 import time
@@ -209,8 +208,10 @@ def parse_args(argv=None):
     if args.learning_starts < args.batch_size:
         fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
              f"{args.batch_size}")
-    if not (0 < args.tau <= 1 and args.gamma <= 1 and min(args.eval_num_agents, default=1) >= 1):
-        fail("--tau must be in (0, 1], --gamma in [0, 1] and --eval-num-agents positive")
+    if not (0 < args.tau <= 1 and args.gamma <= 1):
+        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
+    if min(args.eval_num_agents, default=1) < 1:
+        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
     return args
 
 
@@ -242,8 +243,6 @@ if __name__ == "__main__":
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "args.json"), "w") as f:
         json.dump(dataclasses.asdict(args), f, indent=2)
-    random.seed(args.seed)
-    np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)

@@ -17,24 +17,10 @@ ALGORITHMS = [
     for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
     if (ROOT / f"{name}.py").exists()
 ]
-TINY = [
-    "--total-episodes",
-    "32",
-    "--num-envs",
-    "16",
-    "--learning-starts",
-    "256",
-    "--batch-size",
-    "64",
-    "--buffer-size",
-    "2000",
-    "--update-every",
-    "50",
-    "--eval-episodes",
-    "4",
-    "--eval-max-steps",
-    "20",
-]
+TINY = (
+    "--no-capture-gif --total-episodes 32 --num-envs 16 --learning-starts 256"
+    " --batch-size 64 --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20"
+).split()
 """a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one
 round per 50"""
 

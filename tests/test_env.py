@@ -294,6 +294,26 @@ def test_rollout_says_where_the_uavs_end():
     assert base["random"]["target_gap_at_end"] > 0.5 and base["random"]["speed_at_end"] > 0.3
 
 
+def test_coverage_counts_the_targets_with_a_uav_on_them():
+    """The oracle covers every target at the end and most of them on average over 100 steps; a
+    random policy almost none. Coverage lies between 0 and 1 where success is all or nothing."""
+    base = env_wargame.baselines(6)
+    assert base["oracle"]["coverage_at_end"] == 1.0 and 0.5 < base["oracle"]["coverage_mean"] < 1
+    assert base["random"]["coverage_at_end"] < 0.1 and base["random"]["coverage_mean"] < 0.1
+    env = WargameEnv(num_agents=3, max_steps=2)
+    targets = [[[0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]]
+
+    def park_uav_0_on_target_0(obs, info):  # the others stay far from every target
+        env.place(
+            xy=[[[0.5, 0.5], [-0.9, 0.9], [0.0, 0.9]]], vel=np.zeros((1, 3, 2)), targets=targets
+        )
+        return np.zeros((1, 3, 3), np.float32)
+
+    result = env_wargame.rollout(env, park_uav_0_on_target_0, seed=0)
+    assert result["coverage_at_end"][0] == pytest.approx(1 / 3)
+    assert result["coverage_mean"][0] == pytest.approx(1 / 3)
+
+
 @pytest.mark.parametrize("suffix", ["png", "gif"])
 def test_render_episode_writes_a_picture(tmp_path, suffix):
     env = WargameEnv(num_agents=3, max_steps=8)

@@ -78,12 +78,14 @@ def test_same_weights_act_for_3_and_9_uavs():
         assert critic(obs, torch.rand(2, n, ACT)).shape == (2, n)
 
 
-def test_critic_rows_match_the_plain_call():
+def test_eq8_rows_give_the_q_i_of_the_loop_over_agents():
+    """q_own_action runs N graphs per sample: row i must give Q_i of a call with a_i new."""
     _, critic = networks()
-    obs, actions = torch.randn(5, 4, OBS), torch.rand(5, 4, ACT)
-    assert torch.allclose(
-        critic(obs, actions.unsqueeze(1).expand(5, 4, 4, ACT)), critic(obs, actions), atol=1e-6
-    )
+    obs, stored, new = torch.randn(5, 4, OBS), torch.rand(5, 4, ACT), torch.rand(5, 4, ACT)
+    rows = critic.q_own_action(obs, stored, new)
+    for i in range(4):
+        joint = torch.cat([stored[:, :i], new[:, i : i + 1], stored[:, i + 1 :]], dim=1)
+        assert torch.allclose(rows[:, i], critic(obs, joint)[:, i], atol=1e-6)
 
 
 def test_actor_gradient_of_q_i_comes_only_through_a_i():
@@ -92,9 +94,7 @@ def test_actor_gradient_of_q_i_comes_only_through_a_i():
     obs, stored = torch.randn(6, 3, OBS), torch.rand(6, 3, ACT) * 2 - 1
     new_actions = actor(obs, graph["normalized_adjacency"](random_graph(6, 3), "cpu"))[0]
     new_actions.retain_grad()
-    own = torch.eye(3, dtype=torch.bool).view(1, 3, 3, 1)
-    joint = torch.where(own, new_actions.unsqueeze(1), stored.unsqueeze(1))
-    critic(obs, joint)[:, 1].sum().backward()
+    critic.q_own_action(obs, stored, new_actions)[:, 1].sum().backward()
     assert torch.all(new_actions.grad[:, [0, 2]] == 0) and new_actions.grad[:, 1].abs().sum() > 0
 
 

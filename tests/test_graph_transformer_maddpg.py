@@ -80,7 +80,7 @@ def test_eq8_rows_give_the_q_i_and_gradient_of_the_loop_over_agents(transformer)
     obs, _, pos = random_world(5, 4)
     pos, h, stored = torch.as_tensor(pos), torch.randn(5, 4, HIDDEN), torch.rand(5, 4, ACT)
     new = torch.rand(5, 4, ACT, requires_grad=True)
-    rows = critic.q_own_action(obs, stored, new, pos, h)
+    rows, _ = critic.q_own_action(obs, stored, new, pos, h)
     (grad_rows,) = torch.autograd.grad(rows.sum(), new)
     loop = []
     for i in range(4):

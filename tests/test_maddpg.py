@@ -46,9 +46,8 @@ def test_critic_is_centralised_with_one_q_per_agent():
     changed = actions.clone()
     changed[:, 2] = -changed[:, 2]  # UAV 2's action moves every agent's Q
     assert (critic(obs, changed) != q).all()
-    # a joint action per critic row: the same joint action in every row gives the plain call
-    rows = actions.unsqueeze(1).expand(4, N, N, ACT)
-    assert torch.allclose(critic(obs, rows), q)
+    # Eq. (8) with the stored actions for the new ones is the plain call
+    assert torch.allclose(critic.q_own_action(obs, actions, actions), q)
 
 
 def test_actor_gradient_of_q_i_reaches_only_actor_i():
@@ -56,12 +55,11 @@ def test_actor_gradient_of_q_i_reaches_only_actor_i():
     actions."""
     actor, critic = networks()
     obs, stored = torch.randn(8, N, OBS), torch.rand(8, N, ACT) * 2 - 1
-    new_actions = actor(obs)[0]
-    own = torch.eye(N, dtype=torch.bool).view(1, N, N, 1)
-    joint = torch.where(own, new_actions.unsqueeze(1), stored.unsqueeze(1))
+    new_actions, _ = actor(obs)
+    q = critic.q_own_action(obs, stored, new_actions)
     for i in range(N):
         actor.zero_grad()
-        critic(obs, joint)[:, i].mean().backward(retain_graph=True)
+        q[:, i].mean().backward(retain_graph=True)
         for param in actor.parameters():
             norms = param.grad.reshape(N, -1).norm(dim=1)
             assert norms[i] > 0 and torch.all(norms[torch.arange(N) != i] == 0)

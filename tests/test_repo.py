@@ -31,6 +31,17 @@ def test_quick_start_script_exists():
     assert (ROOT / script).is_file()
 
 
+def test_no_python_line_is_longer_than_100_characters():
+    long = [
+        f"{path.relative_to(ROOT)}:{number}"
+        for path in sorted(ROOT.rglob("*.py"))
+        if ".venv" not in path.parts
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if len(line) > 100
+    ]
+    assert not long, long
+
+
 def test_torch_is_pinned_to_the_local_cpu_wheel():
     requirements = (ROOT / "requirements.txt").read_text().splitlines()
     assert "torch==2.13.0" in requirements

@@ -1,7 +1,11 @@
 """What every algorithm script promises its user: outputs, determinism, --eval-only, clear errors,
 Ctrl-C safety."""
 
+import ast
+import contextlib
 import csv
+import dataclasses
+import math
 import os
 import re
 import runpy
@@ -30,6 +34,8 @@ EVAL_KEYS = {
     "detections",
     "target_gap_at_end",
     "speed_at_end",
+    "coverage_at_end",
+    "coverage_mean",
     "decision_ms",
 }
 
@@ -55,7 +61,7 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
     rows = read_progress(run_dir)
     assert int(rows[-1]["episode"]) == 32 and int(rows[-1]["global_step"]) == 32 * 25
     losses = [float(r["critic_loss"]) for r in rows if r["critic_loss"] != "nan"]
-    assert losses and all(loss == loss for loss in losses)  # updates ran and stayed finite
+    assert losses and all(math.isfinite(loss) for loss in losses)  # updates ran, stayed finite
     assert int(re.search(r"(\d+) update rounds", done.stdout).group(1)) > 0
     evaluation = read_json(os.path.join(run_dir, "eval.json"))
     assert EVAL_KEYS <= set(evaluation)
@@ -63,12 +69,28 @@ def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
     assert evaluation["decision_ms"] > 0
 
 
-def test_help_lists_every_field_with_its_docstring(algorithm):
-    docs = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["field_docs"]()
-    done = run_subprocess(algorithm, "--help", timeout=60)
-    # a literal % in a docstring once broke argparse here
-    assert done.returncode == 0, done.stderr[-2000:]
-    text = "".join(done.stdout.split())  # argparse rewraps the lines
+def field_docstrings(script):
+    """Each Args field and the docstring under it, read from the script's syntax tree."""
+    tree = ast.parse((ROOT / f"{script}.py").read_text())
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    docs = {}
+    for field, doc in zip(body, body[1:]):
+        if isinstance(field, ast.AnnAssign):
+            assert isinstance(doc, ast.Expr) and isinstance(doc.value.value, str), field.target.id
+            docs[field.target.id] = doc.value.value
+    return docs
+
+
+def test_help_lists_every_field_with_its_docstring(algorithm, capsys):
+    docs = field_docstrings(algorithm)
+    assert run_in_process(algorithm, "--help") == 0  # a literal % in a docstring would break it
+    text = "".join(capsys.readouterr().out.split())  # argparse rewraps the lines
+    assert docs.keys() == {
+        f.name
+        for f in dataclasses.fields(
+            runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["Args"]
+        )
+    }
     for name, doc in docs.items():
         assert f"--{name.replace('_', '-')}" in text and "".join(doc.split()) in text, name
 
@@ -161,8 +183,9 @@ def fake_checkpoint(path, variant, num_agents=3):
         (["--eval-only", "--checkpoint", "missing.pt"], "checkpoint missing.pt does not exist"),
     ],
 )
-def test_bad_arguments_fail_with_one_sentence(algorithm, flags, message, tmp_path, capsys):
-    assert run_in_process(algorithm, *flags, "--output-dir", str(tmp_path)) == 2
+def test_bad_arguments_fail_with_one_sentence(flags, message, tmp_path, capsys):
+    """The command line is a shared block (tests/test_variants.py): maddpg.py stands for all."""
+    assert run_in_process("maddpg", *flags, "--output-dir", str(tmp_path)) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not os.listdir(tmp_path)  # it failed before any run folder was made
@@ -180,15 +203,11 @@ def test_checkpoint_of_another_variant_is_refused(algorithm, tmp_path, capsys):
     assert f"was trained by {other}.py, not {algorithm}.py" in capsys.readouterr().err
 
 
-def test_unreadable_checkpoint_is_refused(algorithm, tmp_path, capsys):
+def test_unreadable_checkpoint_is_refused(tmp_path, capsys):
     path = tmp_path / "broken.pt"
     path.write_bytes(b"not a checkpoint")
-    assert (
-        run_in_process(
-            algorithm, "--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)
-        )
-        == 2
-    )
+    flags = ["--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path)]
+    assert run_in_process("maddpg", *flags) == 2
     assert "cannot read checkpoint" in capsys.readouterr().err
 
 
@@ -256,8 +275,18 @@ def stop_training(algorithm, tmp_path, stop, **popen):
     assert f"saved in {run_dir}" in stdout and "Traceback" not in stderr
 
 
-def test_ctrl_c_saves_checkpoint_csv_and_plot(algorithm, tmp_path):
-    stop_training(algorithm, tmp_path, signal.SIGINT)
+def test_ctrl_c_saves_checkpoint_csv_and_plot(tmp_path):
+    """The stop is handled by env_wargame.RunLog and a shared block: one recurrent script stands
+    for all four."""
+    stop_training("graph_transformer_maddpg", tmp_path, signal.SIGINT)
+
+
+def test_evaluation_draws_every_uav_count_and_animates_the_first(tmp_path):
+    flags = [*TINY, "--capture-gif", "--output-dir", str(tmp_path)]
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("graph_maddpg", *flags) == 0  # zero-shot on 6 and 9 by default
+    pictures = {"trajectory.png", "trajectory.gif", "trajectory_N6.png", "trajectory_N9.png"}
+    assert pictures <= set(os.listdir(only_run_dir(tmp_path)))
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

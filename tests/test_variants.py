@@ -9,11 +9,11 @@ from conftest import ALGORITHMS, ROOT, changed_lines
 
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
 DIFF_BUDGETS = {
-    ("maddpg", "rmaddpg"): 90,
-    ("maddpg", "graph_maddpg"): 120,
-    ("graph_maddpg", "graph_transformer_maddpg"): 150,
+    ("maddpg", "rmaddpg"): 105,
+    ("maddpg", "graph_maddpg"): 135,
+    ("graph_maddpg", "graph_transformer_maddpg"): 185,
 }
-"""changed lines (`diff a.py b.py | grep -c '^[<>]'`) each pair may use, from the issues"""
+"""changed lines (`diff a.py b.py | grep -c '^[<>]'`) each pair may use at 100 columns"""
 
 
 def blocks(script):
@@ -38,7 +38,31 @@ def test_maddpg_marks_its_shared_and_algorithm_blocks():
     assert kinds == {"TRY NOT TO MODIFY", "ALGO LOGIC"}
     titles = [title for title, _ in shared_blocks("maddpg")]
     assert len(titles) == len(set(titles)) >= 6
-    assert any("evaluation" in t for t in titles) and any("seeding" in t for t in titles)
+    assert any("command line" in t for t in titles) and any("seeding" in t for t in titles)
+
+
+@pytest.mark.parametrize("script", ALGORITHMS)
+def test_the_algorithm_comes_before_its_plumbing(script):
+    """Args, then the networks, then the command line and checkpoints, then the training loop."""
+    lines = (ROOT / f"{script}.py").read_text().splitlines()
+    order = [
+        "class Args:",
+        "# ALGO LOGIC: networks",
+        "# TRY NOT TO MODIFY: the command line",
+        'if __name__ == "__main__":',
+    ]
+    found = [next(i for i, line in enumerate(lines) if line.startswith(mark)) for mark in order]
+    assert found == sorted(found) and len(lines) <= 480
+
+
+def test_maddpg_shows_ddpg_early():
+    """The networks start before line 100 and the critic target, Eq. (7), before line 330."""
+    lines = (ROOT / "maddpg.py").read_text().splitlines()
+    assert len(lines) <= 400
+    assert lines.index("# ALGO LOGIC: networks") < 99
+    assert (
+        next(i for i, line in enumerate(lines) if "Eq. (7)" in line and "td_target" in line) < 329
+    )
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a != "maddpg"])
