@@ -242,7 +242,7 @@ COST_ROWS = {  # each script at its defaults, and the paper's Eq. (8) actor loss
         ["--no-centralised-gradient"],
     ),
 }
-COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 24, 4
+COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 24, 8
 """progress.csv rows (one per batch of episodes of all env copies) timed before and after learning
 starts"""
 
@@ -279,8 +279,8 @@ def update_cost(script, flags, num_agents, folder):
     with open(glob.glob(os.path.join(folder, "*", "progress.csv"))[0]) as f:
         # seconds per row
         wall = np.diff([0.0] + [float(r["wall_time"]) for r in csv.DictReader(f)])
-    acting = float(np.mean(wall[1:acting_rows]))  # the first row pays torch's first calls
-    with_updates = float(np.mean(wall[acting_rows + 1 :]))
+    acting = float(np.mean(wall[1:acting_rows]))  # row 0 pays torch's first calls
+    with_updates = float(np.median(wall[acting_rows + 1 :]))  # a hiccup skews no mean
     rounds_per_row = steps_per_row / defaults["update_every"]
     return 1000 * (with_updates - acting) / rounds_per_row, steps_per_row / acting
 

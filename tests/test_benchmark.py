@@ -23,20 +23,8 @@ ROWS = ["MADDPG", "GT on critic and actor"]
 def sweep(out, *flags, variants=ROWS):
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(io.StringIO()):
-        code = benchmark["main"](
-            [
-                "--quick",
-                "--seeds",
-                "1",
-                "--workers",
-                "2",
-                "--output-dir",
-                str(out),
-                "--variants",
-                *variants,
-                *flags,
-            ]
-        )
+        argv = ["--quick", "--seeds", "1", "--workers", "2", "--output-dir", str(out)]
+        code = benchmark["main"]([*argv, "--variants", *variants, *flags])
     return code, stdout.getvalue()
 
 
@@ -250,3 +238,10 @@ def test_a_claims_verdict_reads_the_means_and_the_spread(
     better, others, higher_is_better, expected
 ):
     assert benchmark["verdict"](better, others, higher_is_better) == expected
+
+
+def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
+    """MADDPG at N = 3: a round (1024 samples, three critics and actors) costs more than the 100
+    env steps of acting between two rounds, as every script here is bound by its updates."""
+    ms_per_round, acting_steps_per_s = benchmark["update_cost"]("maddpg", [], 3, str(tmp_path))
+    assert acting_steps_per_s > 1000 and ms_per_round > 1000 * 100 / acting_steps_per_s
