@@ -42,7 +42,7 @@ class Args:
     num_agents: int = 3
     """number of UAVs, and of targets (the paper: 3, 6 and 9)"""
     num_envs: int = 32
-    """env copies stepped together; one copy stepping once is one env step"""
+    """env copies stepped together, one copy stepping once being one env step (this repo's)"""
     max_steps: int = 25
     """training episode length (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
@@ -87,11 +87,11 @@ class Args:
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
-    """std of the Gaussian exploration noise at the start of training"""
+    """std of the Gaussian exploration noise at the start of training (this repo's choice)"""
     noise_end: float = 0.05
-    """std of the exploration noise at the end of its linear decay"""
+    """std of the exploration noise at the end of its linear decay (this repo's choice)"""
     noise_decay_fraction: float = 0.5
-    """fraction of the training episodes over which the noise decays"""
+    """fraction of the training episodes over which the noise decays (this repo's choice)"""
 
 
 # ALGO LOGIC: networks
