@@ -8,7 +8,8 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
     python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1-3 on 3 UAVs, 1 on 6 and 9
     python benchmark.py --quick                        # a tiny sweep: the pipeline in two minutes
-    python benchmark.py --print-commands > jobs.txt    # a command per run: Slurm, GNU parallel
+    python benchmark.py --print-commands | parallel -j 2  # GNU parallel, then --report-only
+    python benchmark.py --print-sbatch > sweep.sbatch  # a Slurm array job, then --report-only
     python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
 
@@ -664,6 +665,31 @@ def plot_curves(args, seeds, path, variants):
     plt.close(fig)
 
 
+def sbatch_script(args, plan, argv):
+    """A Slurm array job with one task per run of the plan, each the command --print-commands
+    prints; --report-only then builds the table and the report from their folders."""
+    cases = [
+        f"  {i}) {shlex.join(command(args, *p, python='python'))} ;;" for i, p in enumerate(plan)
+    ]
+    report = shlex.join(["python", "benchmark.py", *[a for a in argv if a != "--print-sbatch"]])
+    lines = [
+        "#!/bin/bash",
+        "#SBATCH --job-name=graph-maddpg-benchmark",
+        f"#SBATCH --array=0-{len(plan) - 1}",
+        "#SBATCH --cpus-per-task=1",
+        "#SBATCH --time=04:00:00",
+        f"# written by: python benchmark.py {shlex.join(argv)}",
+        "# Submit it from the repository with `sbatch FILE`; when every task is done, collect:",
+        f"#   {report} --report-only",
+        'cd "${SLURM_SUBMIT_DIR:-.}"',
+        'case "$SLURM_ARRAY_TASK_ID" in',
+        *cases,
+        '  *) echo "no run number $SLURM_ARRAY_TASK_ID in this array" >&2; exit 2 ;;',
+        "esac",
+    ]
+    return "\n".join(lines)
+
+
 def positive(text):
     """An argparse type: a count of one or more."""
     if not text.isdigit() or int(text) < 1:
@@ -704,6 +730,11 @@ def main(argv=None):
         "--print-commands", action="store_true", help="print one command line per run and stop"
     )
     parser.add_argument(
+        "--print-sbatch",
+        action="store_true",
+        help="print a Slurm array job, one task per run, and stop",
+    )
+    parser.add_argument(
         "--report-only",
         action="store_true",
         help="run nothing: curves, table and report from the runs finished so far (or elsewhere)",
@@ -734,6 +765,9 @@ def main(argv=None):
     ]
     if args.update_cost:
         print(cost_table(args))
+        return 0
+    if args.print_sbatch:
+        print(sbatch_script(args, plan, argv))
         return 0
     if args.print_commands:
         for p in plan:

@@ -245,3 +245,17 @@ def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
     env steps of acting between two rounds, as every script here is bound by its updates."""
     ms_per_round, acting_steps_per_s = benchmark["update_cost"]("maddpg", [], 3, str(tmp_path))
     assert acting_steps_per_s > 1000 and ms_per_round > 1000 * 100 / acting_steps_per_s
+
+
+def test_the_slurm_array_job_runs_a_task_each_and_the_report_collects_them(tmp_path):
+    code, script = sweep(tmp_path, "--print-sbatch", variants=["MADDPG"])
+    path = tmp_path / "sweep.sbatch"
+    path.write_text(script)
+    assert code == 0 and "#SBATCH --array=0-0" in script and not (tmp_path / "runs").exists()
+    env = {**os.environ, "SLURM_ARRAY_TASK_ID": "0", "SLURM_SUBMIT_DIR": str(ROOT)}
+    assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 0
+    assert benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
+    env["SLURM_ARRAY_TASK_ID"] = "1"  # no such run: one sentence and exit code 2
+    assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 2
+    code, printed = sweep(tmp_path, "--report-only", variants=["MADDPG"])
+    assert code == 0 and "| MADDPG |" in printed
