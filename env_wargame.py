@@ -609,26 +609,26 @@ def evaluate(policy_factory, num_agents, episodes, max_steps, pictures=(), title
 
 
 def evaluate_run(run_dir, policy_factory, args, variant):
-    """A script's evaluation at args.num_agents and each of args.eval_num_agents: eval.json, a line
-    each, and the first episode's trajectory_N<n>.png (.gif at the training N with
-    args.capture_gif).
-    """
+    """A script's evaluation at args.num_agents and at each of args.eval_num_agents: eval.json, a
+    printed line each, the first episode's trajectory.png (trajectory_N6.png for 6 UAVs, ...) and,
+    with args.capture_gif, trajectory.gif at the training N."""
     results = {}
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
-        gif = args.capture_gif and n == args.num_agents
+        pictures = [name + ".png"]
+        if args.capture_gif and n == args.num_agents:
+            pictures.append(name + ".gif")
         results[n] = evaluate(
             policy_factory,
             n,
             args.eval_episodes,
             args.eval_max_steps,
-            [name + ".png", *[name + ".gif"] * gif],
-            f"{variant}, N = {n}, episode 0",
+            pictures,
+            title=f"{variant}, N = {n}, episode 0",
         )
         print(describe(results[n]))
-    evaluation = results.pop(args.num_agents) | {
-        "by_num_agents": {str(n): r for n, r in results.items()}
-    }
+    evaluation = results.pop(args.num_agents)
+    evaluation["by_num_agents"] = {str(n): r for n, r in results.items()}
     with open(os.path.join(run_dir, "eval.json"), "w") as f:
         json.dump(evaluation, f, indent=2)
     print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
