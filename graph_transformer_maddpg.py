@@ -446,7 +446,7 @@ if __name__ == "__main__":
                 actor_optimizer.step()
                 gradient_steps += 1
 
-                # soft target update, theta' <- tau * theta + (1 - tau) * theta'
+                # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
                 with torch.no_grad():
                     for net, target in [(actor, target_actor), (critic, target_critic)]:
                         for param, target_param in zip(net.parameters(), target.parameters()):
