@@ -73,10 +73,8 @@ def test_gradient_clip_is_per_agent():
         param.grad[1:] *= 1e-4
     small_before = [p.grad[1].clone() for p in actor.parameters()]
     maddpg["clip_grad_norm_per_agent_"](actor, 0.5)
-    agent_norm = lambda a: torch.sqrt(
-        sum(p.grad[a].pow(2).sum() for p in actor.parameters())
-    )  # noqa: E731
-    assert agent_norm(0) == pytest.approx(0.5, rel=1e-4)
+    agent_0_norm = torch.sqrt(sum(p.grad[0].pow(2).sum() for p in actor.parameters()))
+    assert agent_0_norm == pytest.approx(0.5, rel=1e-4)
     assert all(torch.equal(p.grad[1], b) for p, b in zip(actor.parameters(), small_before))
 
 

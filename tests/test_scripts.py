@@ -295,16 +295,17 @@ def test_kill_and_ctrl_c_of_a_background_run_save_too(stop, tmp_path):
     send SIGTERM. One script is enough: the block that handles them is the same in all four
     (tests/test_variants.py).
     """
-    ignore_sigint = lambda: signal.signal(
-        signal.SIGINT, signal.SIG_IGN
-    )  # noqa: E731, what `&` does
+
+    def ignore_sigint():  # what `&` does
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     stop_training("maddpg", tmp_path, stop, preexec_fn=ignore_sigint)
 
 
 def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_path, monkeypatch):
     """cffi swallows an exception raised inside a C callback, such as pymunk freeing the old space
-    at each reset, so a handler that raised KeyboardInterrupt there let the run go on (CI caught it
-    once). Here the signal lands there on purpose, on the third reset."""
+    at each reset, so a handler that raised KeyboardInterrupt there would let the run go on. Here
+    the signal lands there on purpose, on the third reset."""
     ffi, reset, resets = cffi.FFI(), WargameEnv.reset, []
 
     def reset_with_a_signal_inside_a_callback(self, *args, **kwargs):
