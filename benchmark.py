@@ -248,13 +248,15 @@ COST_ROWS_OF_ACTING, COST_ROWS_OF_UPDATES = 24, 8
 starts"""
 
 
-def update_cost(script, flags, num_agents, folder):
+def update_cost(
+    script, flags, num_agents, folder, acting=COST_ROWS_OF_ACTING, updates=COST_ROWS_OF_UPDATES
+):
     """(ms per update round, env-steps/s of acting alone) of a script, read off its own
     progress.csv.
 
-    The script runs with its defaults, except that learning starts after COST_ROWS_OF_ACTING + 1
-    batches of episodes: the rows before time acting alone, the rows after time acting plus a known
-    number of rounds.
+    The script runs with its defaults, except that learning starts after `acting` + 1 batches of
+    episodes: the rows before time acting alone, the `updates` rows after (past one that warms up)
+    time acting plus a known number of rounds.
     """
     # the defaults that size a row: its env steps
     with open(os.path.join(ROOT, f"{script}.py")) as f:
@@ -268,8 +270,8 @@ def update_cost(script, flags, num_agents, folder):
         and a.target.id in ("num_envs", "max_steps", "update_every", "batch_size")
     }
     steps_per_row = defaults["num_envs"] * defaults["max_steps"]
-    acting_rows = max(COST_ROWS_OF_ACTING + 1, -(-defaults["batch_size"] // steps_per_row))
-    rows = acting_rows + 1 + COST_ROWS_OF_UPDATES  # the first row with updates only warms them up
+    acting_rows = max(acting + 1, -(-defaults["batch_size"] // steps_per_row))
+    rows = acting_rows + 1 + updates  # the first row with updates only warms them up
     budget = (
         f"--num-agents {num_agents} --total-episodes {rows * defaults['num_envs']} "
         f"--learning-starts {acting_rows * steps_per_row} --eval-episodes 1 --eval-max-steps 2"

@@ -243,7 +243,8 @@ def test_a_claims_verdict_reads_the_means_and_the_spread(
 def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
     """MADDPG at N = 3: a round (1024 samples, three critics and actors) costs more than the 100
     env steps of acting between two rounds, as every script here is bound by its updates."""
-    ms_per_round, acting_steps_per_s = benchmark["update_cost"]("maddpg", [], 3, str(tmp_path))
+    cost = benchmark["update_cost"]("maddpg", [], 3, str(tmp_path), acting=4, updates=2)
+    ms_per_round, acting_steps_per_s = cost
     assert acting_steps_per_s > 1000 and ms_per_round > 1000 * 100 / acting_steps_per_s
 
 

@@ -282,9 +282,9 @@ def test_ctrl_c_saves_checkpoint_csv_and_plot(tmp_path):
 
 
 def test_evaluation_draws_every_uav_count_and_animates_the_first(tmp_path):
-    flags = [*TINY, "--capture-gif", "--output-dir", str(tmp_path)]
+    flags = [*TINY, "--capture-gif", "--eval-num-agents", "6", "9", "--output-dir", str(tmp_path)]
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert run_in_process("graph_maddpg", *flags) == 0  # zero-shot on 6 and 9 by default
+        assert run_in_process("graph_maddpg", *flags) == 0
     pictures = {"trajectory.png", "trajectory.gif", "trajectory_N6.png", "trajectory_N9.png"}
     assert pictures <= set(os.listdir(only_run_dir(tmp_path)))
 
