@@ -89,17 +89,16 @@ def run_folder(args, variant, num_agents, seed):
     return os.path.join(args.output_dir, "runs", f"{slug(variant)}__n{num_agents}__s{seed}")
 
 
-def default_episodes(script):
-    """The script's own default of Args.total_episodes, read from its source (sized for 3 UAVs)."""
+def script_defaults(script, *names):
+    """The defaults of these Args fields of a script, read from its source (sized for 3 UAVs)."""
     with open(os.path.join(ROOT, f"{script}.py")) as f:
-        body = next(
-            n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args"
-        ).body
-    return next(
-        ast.literal_eval(a.value)
+        tree = ast.parse(f.read())
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    return {
+        a.target.id: ast.literal_eval(a.value)
         for a in body
-        if isinstance(a, ast.AnnAssign) and a.target.id == "total_episodes"
-    )
+        if isinstance(a, ast.AnnAssign) and a.target.id in names
+    }
 
 
 def command(args, variant, num_agents, seed, python=sys.executable):
@@ -108,7 +107,8 @@ def command(args, variant, num_agents, seed, python=sys.executable):
         flags = [f for f in flags if f not in ZERO_SHOT]
         # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
         # not much longer
-        flags = [*flags, "--total-episodes", str(default_episodes(script) * 3 // num_agents)]
+        episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
+        flags = [*flags, "--total-episodes", str(episodes)]
     return [
         python,
         f"{script}.py",
@@ -259,16 +259,7 @@ def update_cost(
     time acting plus a known number of rounds.
     """
     # the defaults that size a row: its env steps
-    with open(os.path.join(ROOT, f"{script}.py")) as f:
-        body = next(
-            n for n in ast.parse(f.read()).body if isinstance(n, ast.ClassDef) and n.name == "Args"
-        ).body
-    defaults = {
-        a.target.id: ast.literal_eval(a.value)
-        for a in body
-        if isinstance(a, ast.AnnAssign)
-        and a.target.id in ("num_envs", "max_steps", "update_every", "batch_size")
-    }
+    defaults = script_defaults(script, "num_envs", "max_steps", "update_every", "batch_size")
     steps_per_row = defaults["num_envs"] * defaults["max_steps"]
     acting_rows = max(acting + 1, -(-defaults["batch_size"] // steps_per_row))
     rows = acting_rows + 1 + updates  # the first row with updates only warms them up
