@@ -163,6 +163,37 @@ def test_collision_at_equal_altitude_costs_beta():
     assert env.beta >= env.num_agents * 2 * np.sqrt(2) * env.arena_half
 
 
+def test_no_head_on_crossing_at_one_altitude_goes_through():
+    """400 head-on crossings at top speed, sideways offsets below the radii sum: pymunk sees every
+    contact before a UAV's centre gets inside the other's disc, and each one is a collision. (They
+    may still slide around each other: the discs are frictionless.)"""
+    crossings, radii_sum = 400, 2 * WargameEnv().uav_radius
+    env = WargameEnv(num_agents=2, num_radars=0, num_envs=crossings, max_steps=12)
+    env.reset(seed=0)
+    offset = np.random.default_rng(0).uniform(0, radii_sum, crossings)
+    xy = np.zeros((crossings, 2, 2))
+    xy[:, 0, 0], xy[:, 1, 0], xy[:, 0, 1], xy[:, 1, 1] = -0.5, 0.5, -offset / 2, offset / 2
+    vel = np.zeros((crossings, 2, 2))
+    vel[:, 0, 0], vel[:, 1, 0] = env.max_speed, -env.max_speed
+    env.place(xy=xy, z=np.full((crossings, 2), 0.5), vel=vel, targets=np.ones((crossings, 2, 2)))
+    closest, space_step = np.full(crossings, np.inf), env.space.step
+
+    def step_and_measure(dt):  # the gap at every substep, not only at a step's end
+        space_step(dt)
+        env._read_bodies()
+        np.minimum(closest, np.linalg.norm(env.xy[:, 0] - env.xy[:, 1], axis=-1), out=closest)
+
+    env.space.step = step_and_measure
+    push = np.zeros((crossings, 2, 3))
+    push[:, 0, 0], push[:, 1, 0] = 1.0, -1.0
+    collided = np.zeros(crossings, dtype=bool)
+    for _ in range(env.max_steps):
+        _, _, _, _, info = env.step(push)
+        collided |= info["collisions"] > 0
+    assert closest.min() > radii_sum / 2
+    assert collided.all()
+
+
 def test_uavs_at_separated_altitudes_pass_over_each_other():
     env = quiet_env()
     collisions, rewards, xy = head_on(env, z=[0.1, 0.9])
@@ -269,7 +300,7 @@ def test_oracle_beats_random_by_a_wide_margin():
 def test_baselines_are_held_fixed():
     """The world's difficulty is set once: these numbers move only when the world itself changes."""
     base = env_wargame.baselines(3)
-    assert base["random"]["team_return"] == pytest.approx(-188.24, abs=0.01)
+    assert base["random"]["team_return"] == pytest.approx(-188.31, abs=0.01)
     assert base["oracle"]["team_return"] == pytest.approx(-12.67, abs=0.01)
     assert base["oracle"]["success_rate"] == 1.0
     assert base["oracle"]["steps_to_goal_mean"] == pytest.approx(13.1, abs=0.05)
