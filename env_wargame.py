@@ -634,6 +634,7 @@ def evaluate_run(run_dir, policy_factory, args, variant):
         print(describe(results[n]))
     evaluation = results.pop(args.num_agents)
     evaluation["by_num_agents"] = {str(n): r for n, r in results.items()}
+    evaluation["init_from"] = args.init_from  # the run this one trained on from: a chain to trace
     with open(os.path.join(run_dir, "eval.json"), "w") as f:
         json.dump(evaluation, f, indent=2)
     print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
@@ -675,8 +676,10 @@ class RunLog:
     the script stops after the episode in progress (an exception raised inside pymunk's C callbacks
     would be lost, and the run would go on)."""
 
-    def __init__(self, run_dir, variant, num_agents, total_episodes):
+    def __init__(self, run_dir, variant, num_agents, total_episodes, counts=(0, 0, 0)):
+        """counts: (episodes, env steps, update rounds) done before, by the run this one resumes."""
         self.path, self.start = os.path.join(run_dir, "progress.csv"), time.time()
+        self.start_step = counts[1]
         self.file = open(self.path, "w", newline="")
         self.writer = csv.writer(self.file)
         self.writer.writerow(
@@ -694,7 +697,9 @@ class RunLog:
                 "wall_time",
             ]
         )
-        self.bar = tqdm(total=total_episodes, unit="ep", desc=variant, dynamic_ncols=True)
+        self.bar = tqdm(
+            total=total_episodes, initial=counts[0], unit="ep", desc=variant, dynamic_ncols=True
+        )
         self.stop_signals = []
         self.handlers = {
             stop: signal.signal(stop, lambda signum, _: self.stop_signals.append(signum))
@@ -704,7 +709,7 @@ class RunLog:
     def row(self, episodes, global_step, returns, collisions, detections, success, losses, updates):
         """returns [E, N], collisions, detections and success [E]: the episodes just ended."""
         wall = time.time() - self.start
-        sps, team_return = int(global_step / wall), returns[:, 0].mean()
+        sps, team_return = int((global_step - self.start_step) / wall), returns[:, 0].mean()
         self.writer.writerow(
             [
                 episodes,

@@ -54,6 +54,8 @@ class Args:
     """train nothing: evaluate the model in --checkpoint"""
     checkpoint: str = ""
     """a model.pt written by this script, for --eval-only"""
+    init_from: str = ""
+    """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -188,10 +190,11 @@ def parse_args(argv=None):
                             help=f"{docs[name]} (default: {field.default})".replace("%", "%%"))
     given = vars(parser.parse_args(argv))
     given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
-    saved = {}  # with --eval-only, the checkpoint's arguments, overridden by the flags typed
-    if given.get("eval_only"):
-        checkpoint = given.get("checkpoint") or fail("--eval-only needs --checkpoint PATH")
-        saved = {k: v for k, v in load_checkpoint(checkpoint)["args"].items() if k in fields}
+    if given.get("eval_only") and not given.get("checkpoint"):
+        fail("--eval-only needs --checkpoint PATH")
+    path = given.get("checkpoint") if given.get("eval_only") else given.get("init_from")
+    # the checkpoint's arguments are the defaults of --eval-only and --init-from: a flag typed wins
+    saved = {k: v for k, v in load_checkpoint(path)["args"].items() if k in fields} if path else {}
     args = Args(**(saved | given))
     for name, field in fields.items():
         low = None if name == "seed" else {int: 1, float: 0}.get(field.type)
@@ -203,11 +206,9 @@ def parse_args(argv=None):
              f"for that many only (graph_maddpg.py can act for any number)")
     if args.eval_num_agents and not SIZE_AGNOSTIC:
         fail(f"{VARIANT}.py cannot evaluate on other UAV counts: --num-agents sets its input size")
-    if args.batch_size > args.buffer_size:
-        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
-    if args.learning_starts < args.batch_size:
-        fail(f"--learning-starts {args.learning_starts} must be at least --batch-size "
-             f"{args.batch_size}")
+    if not args.batch_size <= args.learning_starts <= args.buffer_size:
+        fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
+             f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
     if not (0 < args.tau <= 1 and args.gamma <= 1):
         fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
     if min(args.eval_num_agents, default=1) < 1:
@@ -216,7 +217,8 @@ def parse_args(argv=None):
 
 
 def load_checkpoint(path, models=None):
-    """A model.pt of this script: its args, and the state dicts loaded into `models` when given."""
+    """A model.pt of this script: its args, and the state dicts loaded into `models` (networks,
+    optimizers) when given."""
     if not os.path.isfile(path):
         fail(f"checkpoint {path} does not exist")
     try:
@@ -259,12 +261,21 @@ if __name__ == "__main__":
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
     models = {"actor": actor, "critic": critic, "target_actor": target_actor,
               "target_critic": target_critic}
+    optimizers = {"actor_optimizer": actor_optimizer, "critic_optimizer": critic_optimizer}
 
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
         load_checkpoint(args.checkpoint, models)
         env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
+
+    # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
+    counts = (0, 0, 0)  # episodes done, env steps, update rounds
+    if args.init_from:
+        saved = load_checkpoint(args.init_from, models)
+        if saved["args"]["num_agents"] == N and "counts" in saved:  # go on where that run stopped
+            counts = load_checkpoint(args.init_from, optimizers)["counts"]
+        print(f"from {args.init_from}, episode {counts[0]}: the replay buffer refills first")
 
     # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
     buffer = {
@@ -278,9 +289,9 @@ if __name__ == "__main__":
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    global_step, episodes_done, since_update, gradient_steps = 0, 0, 0, 0
+    (episodes_done, global_step, gradient_steps), since_update = counts, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    log = env_wargame.RunLog(run_dir, VARIANT, N, args.total_episodes)  # progress.csv, bar, Ctrl-C
+    log = env_wargame.RunLog(run_dir, VARIANT, N, args.total_episodes, counts)  # csv, bar, Ctrl-C
     while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
@@ -357,8 +368,10 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
     log.close()  # from here Ctrl-C stops the script as usual
     model_path = os.path.join(run_dir, "model.pt")
-    state = {"variant": VARIANT, "args": dataclasses.asdict(args)}
-    torch.save(state | {k: m.state_dict() for k, m in models.items()}, model_path + ".tmp")
+    state = {"variant": VARIANT, "args": dataclasses.asdict(args),
+             "counts": (episodes_done, global_step, gradient_steps)}
+    torch.save(state | {k: m.state_dict() for k, m in (models | optimizers).items()},
+               model_path + ".tmp")
     os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
     env_wargame.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
     print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "

@@ -168,14 +168,9 @@ def fake_checkpoint(path, variant, num_agents=3):
     [
         (["--total-episodes", "0"], "--total-episodes must be a positive integer"),
         (["--num-agents", "-2"], "--num-agents must be a positive integer"),
-        (
-            ["--batch-size", "4096", "--buffer-size", "1000"],
-            "--batch-size 4096 is larger than --buffer-size 1000",
-        ),
-        (
-            ["--learning-starts", "10", "--batch-size", "64"],
-            "--learning-starts 10 must be at least --batch-size 64",
-        ),
+        (["--batch-size", "4096", "--buffer-size", "1000"], "must be in that order"),
+        (["--learning-starts", "10", "--batch-size", "64"], "must be in that order"),
+        (["--learning-starts", "5000", "--buffer-size", "4000"], "must be in that order"),
         (["--tau", "0"], "--tau must be in (0, 1]"),
         (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
         (["--num-envs", "many"], "invalid int value: 'many'"),
@@ -221,29 +216,66 @@ class RunsACommand:
         return os.system, (f"touch {self.marker}",)
 
 
+@pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
 @pytest.mark.parametrize("contents", ["code", "no args"])
-def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(contents, tmp_path, capsys):
+def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(
+    contents, load, tmp_path, capsys
+):
     """The loading block is shared (tests/test_variants.py), so maddpg.py stands for all four
     scripts."""
     marker, path = tmp_path / "the command ran", tmp_path / "evil.pt"
     payload = {"variant": "maddpg", "args": {"num_agents": 3, "x": RunsACommand(marker)}}
     torch.save(payload if contents == "code" else {"variant": "maddpg"}, path)
-    assert (
-        run_in_process(
-            "maddpg",
-            "--eval-only",
-            "--checkpoint",
-            str(path),
-            "--output-dir",
-            str(tmp_path / "out"),
-        )
-        == 2
-    )
+    assert run_in_process("maddpg", *load, str(path), "--output-dir", str(tmp_path / "out")) == 2
     err = capsys.readouterr().err
     assert not marker.exists() and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert (
         "cannot read checkpoint" if contents == "code" else "is not a checkpoint written by"
     ) in err
+
+
+def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_path, capsys):
+    """Its optimizers, counts and noise schedule go on where the checkpoint stopped (after Ctrl-C
+    or a cluster's SIGTERM); its arguments are the defaults, and only the replay buffer refills."""
+    first = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
+    flags = ["--init-from", os.path.join(trained_run(algorithm), "model.pt"), "--total-episodes"]
+    assert run_in_process(algorithm, *flags, "64", "--output-dir", str(tmp_path)) == 0
+    assert "episode 32: the replay buffer refills first" in capsys.readouterr().out
+    run_dir = only_run_dir(tmp_path)
+    assert [int(row["episode"]) for row in read_progress(run_dir)] == [48, 64]
+    resumed = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
+    episodes, steps, rounds = resumed["counts"]
+    assert (episodes, steps) == (64, 1600) and rounds > first["counts"][2] > 0
+    adam_steps = [state["step"] for state in resumed["actor_optimizer"]["state"].values()]
+    assert all(step == rounds for step in adam_steps)  # Adam's moments went on too
+    assert read_json(os.path.join(run_dir, "args.json"))["buffer_size"] == 2000  # TINY's, kept
+
+
+@pytest.mark.parametrize("script", ["graph_maddpg", "graph_transformer_maddpg"])
+def test_init_from_another_n_starts_from_the_networks(script, trained_run, tmp_path):
+    """A size-agnostic network trained on 3 UAVs goes on learning on 6: the weights come over, the
+    count starts again, and args.json and eval.json say where the run started from."""
+    origin = os.path.join(trained_run(script), "model.pt")
+    flags = ["--init-from", origin, "--num-agents", "6", "--total-episodes", "16"]
+    no_updates = ["--learning-starts", "2000"]  # so the saved networks are the loaded ones
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process(script, *flags, *no_updates, "--output-dir", str(tmp_path)) == 0
+    run_dir = only_run_dir(tmp_path)
+    before = torch.load(origin, weights_only=True)
+    after = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
+    assert tuple(after["counts"]) == (16, 400, 0)  # 16 episodes of 25 steps, no update round
+    for name, tensor in before["actor"].items():
+        assert torch.equal(tensor, after["actor"][name]), name
+    for name in ("args.json", "eval.json"):
+        assert read_json(os.path.join(run_dir, name))["init_from"] == origin
+
+
+def test_maddpg_refuses_a_checkpoint_of_another_n(trained_run, tmp_path, capsys):
+    origin = os.path.join(trained_run("maddpg"), "model.pt")
+    flags = ["--init-from", origin, "--num-agents", "6", "--output-dir", str(tmp_path)]
+    assert run_in_process("maddpg", *flags) == 2
+    err = capsys.readouterr().err
+    assert "trained with 3 UAVs" in err and len(err.strip().splitlines()) == 1
 
 
 def stop_training(algorithm, tmp_path, stop, **popen):
