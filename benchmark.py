@@ -48,6 +48,12 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
     "GT on critic": ("graph_transformer_maddpg", ["--no-actor-transformer", *ZERO_SHOT]),
     "GT on actor": ("graph_transformer_maddpg", ["--no-critic-transformer", *ZERO_SHOT]),
     "GT on critic and actor": ("graph_transformer_maddpg", ZERO_SHOT),
+    # the controlled rows: each one flag of the transformer script away from the full method
+    "GT script, graph filters": (
+        "graph_transformer_maddpg",
+        ["--no-actor-transformer", "--no-critic-transformer", *ZERO_SHOT],
+    ),
+    "GT script, no RNN": ("graph_transformer_maddpg", ["--no-rnn", *ZERO_SHOT]),
 }
 QUICK = (
     "--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
@@ -72,6 +78,11 @@ FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
     "curves_rnn_graph_gt.png": ["RMADDPG", "Graph", "GT on critic and actor"],
     "curves_gt_placement.png": ["GT on actor", "GT on critic", "GT on critic and actor"],
     "curves_maddpg_rmaddpg_gt.png": ["MADDPG", "RMADDPG", "GT on critic and actor"],
+    "curves_controlled.png": [
+        "GT script, graph filters",
+        "GT script, no RNN",
+        "GT on critic and actor",
+    ],
 }
 
 
@@ -82,7 +93,7 @@ def evaluation_budget(args):
 
 
 def slug(variant):
-    return variant.lower().replace(" ", "_")
+    return variant.lower().replace(",", "").replace(" ", "_")
 
 
 def run_folder(args, variant, num_agents, seed):
@@ -407,46 +418,87 @@ def table(args, variants, seeds):
 
 
 # ---------------------------------------------------------------------- the paper's claims
-# (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse)
+# (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse,
+# what those rows differ in: one thing where a controlled pair exists, else every difference)
+EVERY_ROW = ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]
 CLAIMS = [
     (
         "GT on critic and actor earns the most reward per agent",
         "reward",
         "GT on critic and actor",
-        ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"],
+        EVERY_ROW,
+        "everything: scripts, widths, batch sizes, rates and budgets",
     ),
-    ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"]),
-    ("MADDPG earns more than the graph convolution alone", "reward", "MADDPG", ["Graph"]),
+    (
+        "RMADDPG earns more than MADDPG",
+        "reward",
+        "RMADDPG",
+        ["MADDPG"],
+        "a GRU in every network, and a 2e5 buffer and 56,000 episodes against 1e6 and 120,000",
+    ),
+    (
+        "MADDPG earns more than the graph convolution alone",
+        "reward",
+        "MADDPG",
+        ["Graph"],
+        "shared graph filters against per-agent layers, 16 channels against 64, 80,000 episodes "
+        "against 120,000",
+    ),
+    (
+        "Attention earns more than graph convolution",
+        "reward",
+        "GT on critic and actor",
+        ["GT script, graph filters"],
+        "attention against graph filters in both networks, nothing else",
+    ),
+    (
+        "The RNN earns more than no RNN, in the graph transformer",
+        "reward",
+        "GT on critic and actor",
+        ["GT script, no RNN"],
+        "GRU states carried through the episode against zeroed ones, nothing else",
+    ),
     (
         "GT on critic and actor earns more than on either alone",
         "reward",
         "GT on critic and actor",
         ["GT on actor", "GT on critic"],
+        "attention in the other network, nothing else",
     ),
-    ("GT on actor earns more than GT on critic", "reward", "GT on actor", ["GT on critic"]),
+    (
+        "GT on actor earns more than GT on critic",
+        "reward",
+        "GT on actor",
+        ["GT on critic"],
+        "which network has the attention, nothing else",
+    ),
     (
         "GT on critic and actor reaches the goal in the fewest steps, N = 3",
         "steps at 3",
         "GT on critic and actor",
-        ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"],
+        EVERY_ROW,
+        "everything, as in the first claim",
     ),
     (
         "GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 6",
         "steps at 6",
         "GT on critic and actor",
         ["MADDPG", "RMADDPG"],
+        "everything, as in the first claim",
     ),
     (
         "GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9",
         "steps at 9",
         "GT on critic and actor",
         ["MADDPG", "RMADDPG"],
+        "everything, as in the first claim",
     ),
     (
         "MADDPG takes the least time per decision",
         "decision ms",
         "MADDPG",
         ["RMADDPG", "Graph", "GT on critic", "GT on actor", "GT on critic and actor"],
+        "the networks",
     ),
 ]
 METRICS = {  # what a claim compares: its label in the report, and whether higher is better
@@ -504,9 +556,12 @@ def verdict(better, others, higher_is_better):
 def check_claims(args, seeds):
     """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its
     verdict."""
-    lines = ["| the paper's claim | here: mean ± std over seeds | verdict |", "|---|---|---|"]
+    lines = [
+        "| the paper's claim | the rows differ in | here: mean ± std over seeds | verdict |",
+        "|---|---|---|---|",
+    ]
     horizon = evaluation_budget(args)[1]
-    for claim, metric, better, worse in CLAIMS:
+    for claim, metric, better, worse, difference in CLAIMS:
         measured = {row: metric_values(args, row, seeds, metric) for row in [better, *worse]}
         measured = {row: (values, note) for row, (values, note) in measured.items() if values}
         label, higher_is_better = METRICS[metric]
@@ -524,7 +579,7 @@ def check_claims(args, seeds):
         else:
             others = [values for row, (values, _) in measured.items() if row != better]
             result = verdict(measured[better][0], others, higher_is_better)
-        lines.append(f"| {claim} | {evidence if measured else '-'} | {result} |")
+        lines.append(f"| {claim} | {difference} | {evidence if measured else '-'} | {result} |")
     return "\n".join(lines)
 
 
@@ -607,7 +662,9 @@ Their world and reward scale differ from this one, so only orderings compare.
 Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon}
 steps, as the paper's "1000+" does, so rows that all fail tie at the horizon ("not decided").
 "Within the seeds' spread": the gap
-between the means is smaller than the sum of their std.
+between the means is smaller than the sum of their std. Each claim names what its rows differ in:
+where the paper's rows differ in several things at once, a controlled pair of rows of the
+transformer script (one flag apart) reads the claim on one of them.
 
 {check_claims(args, args.seeds)}
 

@@ -198,9 +198,17 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
         ("hold, on one seed", "holds, on one seed")
     )
     # neither ran
-    assert "| GT on actor earns more than GT on critic | - | not measured |" in report
-    # one of two ran
-    assert "| RMADDPG earns more than MADDPG | return per agent: MADDPG " in report
+    assert (
+        "| GT on actor earns more than GT on critic | which network has the attention, nothing "
+        "else | - | not measured |" in report
+    )
+    # one of two ran; each claim names what its rows differ in
+    rnn_claim = next(line for line in report.splitlines() if "| RMADDPG earns more than" in line)
+    assert "| a GRU in every network, and a 2e5 buffer" in rnn_claim
+    assert "| return per agent: MADDPG " in rnn_claim
+    assert (
+        "| Attention earns more than graph convolution | attention against graph filters" in report
+    )
     fewest_steps = next(line for line in report.splitlines() if "fewest steps, N = 3" in line)
     # 20 quick steps: a tie
     assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")
