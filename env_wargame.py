@@ -525,7 +525,10 @@ def rollout(env, act_fn, seed, record_frames=False):
     circles them; coverage_at_end [E] and coverage_mean [E], the fraction of
     targets with a UAV inside the goal radius at the last step and on average
     over the steps (success is all or nothing, coverage shows how close a policy
-    for many UAVs comes); with record_frames, the frames of copy 0.
+    for many UAVs comes); uncovered_gap_at_end [E, N], the gap of each target no
+    UAV covers at the last step (NaN where one does), which tells a policy that
+    stops just short of its targets from one that leaves some alone; with
+    record_frames, the frames of copy 0.
     """
     obs, info = env.reset(seed=seed)
     E, N = env.num_envs, env.num_agents
@@ -555,6 +558,7 @@ def rollout(env, act_fn, seed, record_frames=False):
         "speed_at_end": np.linalg.norm(env.vel, axis=-1),
         "coverage_at_end": (target_gap < env.goal_radius).mean(axis=-1),
         "coverage_mean": coverage_sum / env.max_steps,
+        "uncovered_gap_at_end": np.where(target_gap < env.goal_radius, np.nan, target_gap),
         "frames": frames,
     }
 
@@ -575,7 +579,14 @@ def summarize(result):
         "speed_at_end": float(result["speed_at_end"].mean()),
         "coverage_at_end": float(result["coverage_at_end"].mean()),
         "coverage_mean": float(result["coverage_mean"].mean()),
+        "uncovered_gap_median": median_or_none(result["uncovered_gap_at_end"]),
     }
+
+
+def median_or_none(values):
+    """The median of the values that are not NaN, None when there are none (JSON has no NaN)."""
+    values = values[~np.isnan(values)]
+    return float(np.median(values)) if values.size else None
 
 
 @functools.lru_cache(maxsize=None)

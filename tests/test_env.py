@@ -343,6 +343,10 @@ def test_coverage_counts_the_targets_with_a_uav_on_them():
     result = env_wargame.rollout(env, park_uav_0_on_target_0, seed=0)
     assert result["coverage_at_end"][0] == pytest.approx(1 / 3)
     assert result["coverage_mean"][0] == pytest.approx(1 / 3)
+    # the two targets left alone are 1.0 and sqrt(2) from the nearest UAV, the parked one
+    gaps = env_wargame.summarize(result)["uncovered_gap_median"]
+    assert gaps == pytest.approx((1.0 + np.sqrt(2)) / 2, abs=1e-3)
+    assert base["oracle"]["uncovered_gap_median"] is None  # it leaves no target uncovered
 
 
 @pytest.mark.parametrize("suffix", ["png", "gif"])

@@ -36,6 +36,7 @@ EVAL_KEYS = {
     "speed_at_end",
     "coverage_at_end",
     "coverage_mean",
+    "uncovered_gap_median",
     "decision_ms",
 }
 
