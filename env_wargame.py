@@ -27,11 +27,14 @@ target i instead (then E_c is the distance to the UAV's own target).
 
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
-k nearest targets, teammates and radars, zero-padded with a mask), so obs_dim
-does not depend on N and one network can act for any number of UAVs. For the
-same reason a UAV's comm graph links it to at most `comm_neighbours` (2)
-teammates, the nearest within `comm_range`: on 3 UAVs it never has more, so a
-graph network trained there meets no larger neighbourhood on 6 or 9.
+3 nearest targets, the 2 nearest teammates and radars, zero-padded with a mask),
+so obs_dim does not depend on N and one network can act for any number of UAVs.
+Two teammates and two radars are what 3 UAVs have: a slot that is always empty
+on 3 UAVs and filled on 9 would be an input the network never learnt to read
+(a third teammate slot cost the zero-shot policy on 6 UAVs half its success).
+For the same reason a UAV's comm graph links it to at most `comm_neighbours`
+(2) teammates, the nearest within `comm_range`: on 3 UAVs it never has more, so
+a graph network trained there meets no larger neighbourhood on 6 or 9.
 
     env = WargameEnv(num_agents=3, num_envs=16, seed=0)
     obs, info = env.reset()                      # obs [E, N, obs_dim] float32
@@ -91,7 +94,9 @@ class WargameEnv:
         comm_range=1.0,
         comm_neighbours=2,
         sensor_range=1.0,
-        k_nearest=3,
+        k_targets=3,
+        k_mates=2,
+        k_radars=2,
         uav_radius=0.05,
         goal_radius=0.1,
         max_speed=1.0,
@@ -112,7 +117,9 @@ class WargameEnv:
             ("num_agents", num_agents),
             ("num_envs", num_envs),
             ("max_steps", max_steps),
-            ("k_nearest", k_nearest),
+            ("k_targets", k_targets),
+            ("k_mates", k_mates),
+            ("k_radars", k_radars),
             ("comm_neighbours", comm_neighbours),
             ("substeps", 1 if substeps is None else substeps),
         ]:
@@ -131,7 +138,8 @@ class WargameEnv:
             num_envs,
             max_steps,
         )
-        self.assigned_goals, self.k_nearest = assigned_goals, k_nearest
+        self.assigned_goals = assigned_goals
+        self.k_targets, self.k_mates, self.k_radars = k_targets, k_mates, k_radars
         self.arena_half = arena_size * math.sqrt(num_agents / 3)  # half the side; area grows with N
         self.comm_range, self.comm_neighbours, self.sensor_range = (
             comm_range,
@@ -156,9 +164,9 @@ class WargameEnv:
         # Colliding must never pay better than any outcome without a collision: beta >= the largest
         # distance sum.
         self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
-        # self (x, y, z, vx, vy) + k targets (dx, dy, present) + k teammates (dx, dy, dz, present)
-        # + k radars (dx, dy, sees_me, present)
-        self.obs_dim = 5 + 3 * k_nearest + 4 * k_nearest + 4 * k_nearest
+        # self (x, y, z, vx, vy) + k targets (dx, dy, present) + k teammates (dx, dy, dz,
+        # present) + k radars (dx, dy, sees_me, present)
+        self.obs_dim = 5 + 3 * k_targets + 4 * k_mates + 4 * k_radars
         self._agent_index = np.arange(num_agents)
         self._env_grid, self._agent_grid = (
             np.arange(num_envs)[:, None, None],
@@ -385,7 +393,7 @@ class WargameEnv:
         }
 
     def _observe(self, m):
-        E, N, k = self.num_envs, self.num_agents, self.k_nearest
+        E, N = self.num_envs, self.num_agents
         own = np.concatenate(
             [self.xy / self.arena_half, m["height"][..., None], self.vel / self.max_speed], axis=-1
         )
@@ -394,22 +402,23 @@ class WargameEnv:
                 self.targets[:, :, None] - self.xy[:, :, None],
                 m["own_target_dist"][..., None],
                 np.ones((E, N, 1), dtype=bool),
+                self.k_targets,
             )
         else:
             targets = self._nearest(
-                m["to_target"], m["target_dist"], np.ones((E, N, N), dtype=bool)
+                m["to_target"], m["target_dist"], np.ones((E, N, N), dtype=bool), self.k_targets
             )
-        mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self)
+        mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self, self.k_mates)
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
-        radars = self._nearest(to_radar, m["radar_dist"], m["radar_dist"] < self.sensor_range)
+        in_range = m["radar_dist"] < self.sensor_range
+        radars = self._nearest(to_radar, m["radar_dist"], in_range, self.k_radars)
         parts = [own, targets.reshape(E, N, -1), mates.reshape(E, N, -1), radars.reshape(E, N, -1)]
         return np.concatenate(parts, axis=-1).astype(np.float32)
 
-    def _nearest(self, offsets, dist, valid):
+    def _nearest(self, offsets, dist, valid, k):
         """The k nearest valid entries, padded: offsets [E, N, C, D] -> [E, N, k, D + 1], last
         column 1 if present."""
         E, N, C, D = offsets.shape
-        k = self.k_nearest
         if C < k:
             offsets = np.concatenate([offsets, np.zeros((E, N, k - C, D))], axis=2)
             dist = np.concatenate([dist, np.zeros((E, N, k - C))], axis=2)

@@ -45,6 +45,26 @@ def test_shapes_and_dtypes(num_agents, num_envs):
     assert env.act_dim == 3
 
 
+def test_no_observation_slot_empty_on_3_uavs_is_filled_on_more():
+    """A network trained on 3 UAVs only reads inputs it has seen: every entry of the observation
+    that is ever non-zero on 6 or 9 UAVs is non-zero in some step on 3 (a third teammate slot was
+    not, and cost the zero-shot policy on 6 UAVs half its success)."""
+
+    def entries_ever_used(num_agents):
+        env = WargameEnv(num_agents=num_agents, num_envs=16, max_steps=25, seed=0)
+        actions = np.random.default_rng(0).uniform(-1, 1, (25, 16, num_agents, 3))
+        obs, _ = env.reset()
+        used = (obs != 0).any(axis=(0, 1))
+        for step_actions in actions:
+            obs, _, _, _, _ = env.step(step_actions)
+            used |= (obs != 0).any(axis=(0, 1))
+        return used
+
+    on_three = entries_ever_used(3)
+    for n in (6, 9):
+        assert not (entries_ever_used(n) & ~on_three).any(), n
+
+
 def test_obs_dim_does_not_depend_on_num_agents():
     assert len({WargameEnv(num_agents=n).obs_dim for n in (2, 3, 6, 9, 20)}) == 1
 
@@ -234,7 +254,7 @@ def test_radar_sees_high_flight_from_far_and_misses_low_flight():
         xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]], vel=np.zeros((1, 1, 2))
     )
     assert info["detected"][0, 0]
-    radar_slot = 5 + 3 * env.k_nearest + 4 * env.k_nearest
+    radar_slot = 5 + 3 * env.k_targets + 4 * env.k_mates
     # dx, dy, sees me, present
     assert obs[0, 0, radar_slot : radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])
     obs, info = env.place(z=[[env.z_min]])

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
+from env_wargame import WargameEnv
 
 # definitions only
 graph = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg_module")
-OBS, ACT, HIDDEN, TAPS = 38, 3, 16, 3
+OBS, ACT, HIDDEN, TAPS = WargameEnv().obs_dim, 3, 16, 3
 
 
 def networks(seed=0):

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
+from env_wargame import WargameEnv
 
 # definitions only
 gt = runpy.run_path(str(ROOT / "graph_transformer_maddpg.py"), run_name="gt_module")
-OBS, ACT, HIDDEN, TAPS, HEADS = 38, 3, gt["Args"].hidden_dim, 3, gt["Args"].heads
+OBS, ACT, HIDDEN, TAPS, HEADS = WargameEnv().obs_dim, 3, gt["Args"].hidden_dim, 3, gt["Args"].heads
 SIZES = (OBS, ACT, HIDDEN, TAPS, HEADS)
 
 

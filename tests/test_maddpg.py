@@ -9,10 +9,11 @@ import pytest
 import torch
 
 from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
+from env_wargame import WargameEnv
 
 # definitions only, no training
 maddpg = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg_module")
-N, OBS, ACT = 3, 38, 3
+N, OBS, ACT = 3, WargameEnv().obs_dim, 3
 
 
 def networks(seed=0):

@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from conftest import ROOT, TINY, run_for_globals, run_in_process
+from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
-N, OBS, ACT, HIDDEN = 3, 38, 3, 16
+N, OBS, ACT, HIDDEN = 3, WargameEnv().obs_dim, 3, 16
 
 
 @pytest.fixture(scope="module")
