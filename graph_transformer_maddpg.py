@@ -343,10 +343,10 @@ if __name__ == "__main__":
 
     # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
     counts = (0, 0, 0)  # episodes done, env steps, update rounds
-    if args.init_from:
-        saved = load_checkpoint(args.init_from, models)
-        if saved["args"]["num_agents"] == N and "counts" in saved:  # go on where that run stopped
-            counts = load_checkpoint(args.init_from, optimizers)["counts"]
+    if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
+        saved = load_checkpoint(args.init_from, models | optimizers)
+        if saved["args"]["num_agents"] == N:  # go on where that run stopped
+            counts = saved["counts"]
         print(f"from {args.init_from}, episode {counts[0]}: the replay buffer refills first")
 
     # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
