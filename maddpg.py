@@ -273,6 +273,8 @@ if __name__ == "__main__":
     counts = (0, 0, 0)  # episodes done, env steps, update rounds
     if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
         saved = load_checkpoint(args.init_from, models | optimizers)
+        for optimizer, lr in [(actor_optimizer, args.actor_lr), (critic_optimizer, args.critic_lr)]:
+            optimizer.param_groups[0]["lr"] = lr  # the rate of this run, not the checkpoint's
         if saved["args"]["num_agents"] == N:  # go on where that run stopped
             counts = saved["counts"]
         print(f"from {args.init_from}, episode {counts[0]}: the replay buffer refills first")

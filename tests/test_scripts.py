@@ -257,7 +257,16 @@ def test_init_from_another_n_starts_from_the_networks(script, trained_run, tmp_p
     """A size-agnostic network trained on 3 UAVs goes on learning on 6: the weights come over, the
     count starts again, and args.json and eval.json say where the run started from."""
     origin = os.path.join(trained_run(script), "model.pt")
-    flags = ["--init-from", origin, "--num-agents", "6", "--total-episodes", "16"]
+    flags = [
+        "--init-from",
+        origin,
+        "--num-agents",
+        "6",
+        "--total-episodes",
+        "16",
+        "--actor-lr",
+        "5e-4",
+    ]
     no_updates = ["--learning-starts", "2000"]  # so the saved networks are the loaded ones
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process(script, *flags, *no_updates, "--output-dir", str(tmp_path)) == 0
@@ -267,6 +276,7 @@ def test_init_from_another_n_starts_from_the_networks(script, trained_run, tmp_p
     assert tuple(after["counts"]) == (16, 400, 0)  # 16 episodes of 25 steps, no update round
     for name, tensor in before["actor"].items():
         assert torch.equal(tensor, after["actor"][name]), name
+    assert after["actor_optimizer"]["param_groups"][0]["lr"] == 5e-4  # the rate typed wins
     for name in ("args.json", "eval.json"):
         assert read_json(os.path.join(run_dir, name))["init_from"] == origin
 

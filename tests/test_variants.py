@@ -44,7 +44,7 @@ def test_maddpg_marks_its_shared_and_algorithm_blocks():
 @pytest.mark.parametrize("script", ALGORITHMS)
 def test_the_algorithm_comes_before_its_plumbing(script):
     """Args, then the networks, then the command line and checkpoints, then the training loop; at
-    most 490 lines (480 until --init-from took 11 lines of the shared blocks)."""
+    most 490 lines (480 until --init-from took 13 lines of the shared blocks)."""
     lines = (ROOT / f"{script}.py").read_text().splitlines()
     order = [
         "class Args:",
@@ -57,13 +57,13 @@ def test_the_algorithm_comes_before_its_plumbing(script):
 
 
 def test_maddpg_shows_ddpg_early():
-    """The networks start before line 100 and the critic target, Eq. (7), before line 340 (330
-    until --init-from and its resume took 11 lines of the shared blocks)."""
+    """The networks start before line 100 and the critic target, Eq. (7), before line 342 (330
+    until --init-from and its resume took 13 lines of the shared blocks)."""
     lines = (ROOT / "maddpg.py").read_text().splitlines()
     assert len(lines) <= 400
     assert lines.index("# ALGO LOGIC: networks") < 99
     assert (
-        next(i for i, line in enumerate(lines) if "Eq. (7)" in line and "td_target" in line) < 339
+        next(i for i, line in enumerate(lines) if "Eq. (7)" in line and "td_target" in line) < 341
     )
 
 
