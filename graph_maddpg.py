@@ -71,7 +71,7 @@ class Args:
     """soft target update rate (the paper: 0.01)"""
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
-    critic_lr: float = 1e-2
+    critic_lr: float = 1e-3
     """critic learning rate (the paper: 0.01)"""
     hidden_dim: int = 16
     """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
