@@ -113,6 +113,11 @@ class WargameEnv:
         dt=0.1,
         substeps=None,
     ):
+        if substeps is None:
+            # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
+            # half a radius per substep, so no centre ever gets inside the other's disc (with 2
+            # substeps 30% of head-on crossings went through; tests/test_env.py has the probe)
+            substeps = math.ceil(2 * max_speed * dt / (uav_radius / 2))
         for name, value in [
             ("num_agents", num_agents),
             ("num_envs", num_envs),
@@ -121,7 +126,7 @@ class WargameEnv:
             ("k_mates", k_mates),
             ("k_radars", k_radars),
             ("comm_neighbours", comm_neighbours),
-            ("substeps", 1 if substeps is None else substeps),
+            ("substeps", substeps),
         ]:
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -155,11 +160,6 @@ class WargameEnv:
         )
         self.z_min, self.z_max, self.z_separation = z_min, z_max, z_separation
         self.radar_range_low, self.radar_range_high = radar_range_low, radar_range_high
-        if substeps is None:
-            # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
-            # half a radius per substep, so no centre ever gets inside the other's disc (with 2
-            # substeps 30% of head-on crossings went through; tests/test_env.py has the probe)
-            substeps = math.ceil(2 * max_speed * dt / (uav_radius / 2))
         self.detect_penalty, self.dt, self.substeps = detect_penalty, dt, substeps
         # Colliding must never pay better than any outcome without a collision: beta >= the largest
         # distance sum.
