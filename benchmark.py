@@ -6,14 +6,16 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py                                # every Table 1 row, seeds 1 2 3, on 3 UAVs
     python benchmark.py --results RESULTS.md           # the same, and RESULTS.md with its plots
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
-    python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1-3 on 3 UAVs, 1 on 6 and 9
+    python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1-3 on 3 UAVs, 1 at scale
     python benchmark.py --quick                        # a tiny sweep: the pipeline in two minutes
     python benchmark.py --print-commands | parallel -j 2  # GNU parallel, then --report-only
     python benchmark.py --print-sbatch > sweep.sbatch  # a Slurm array job, then --report-only
     python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
 
-A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run
+At scale, MADDPG and R-MADDPG train on each N from scratch; a graph row's network cannot get there
+from scratch, so it takes the README's curriculum: its 3-UAV network of the same seed trained on 6
+UAVs, evaluated on 6 and 9. A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run
 that fails is reported with its log and the others go on. A run in progress in another sweep on this
 machine is left to it. Plots and the table are made from whatever runs have finished.
 """
@@ -55,6 +57,11 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
     ),
     "GT script, no RNN": ("graph_transformer_maddpg", ["--no-rnn", *ZERO_SHOT]),
 }
+GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
+"""the scripts whose networks act for any N: at scale their rows run the curriculum"""
+CURRICULUM_NUM_AGENTS = 6
+CURRICULUM = "--total-episodes 24000 --noise-start 0.05 --eval-num-agents 3 9".split()
+"""a graph row at scale (README, More UAVs): on 6 UAVs from its 3-UAV run, with little noise"""
 QUICK = (
     "--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
     " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20"
@@ -112,10 +119,35 @@ def script_defaults(script, *names):
     }
 
 
+def curriculum(variant):
+    """Whether this row's runs at scale start from its 3-UAV networks."""
+    return VARIANTS[variant][0] in GRAPH_SCRIPTS
+
+
+def counts_at_scale(variant, num_agents):
+    """The UAV counts other than 3 that this row trains on, when `num_agents` asks for scale."""
+    at_scale = [n for n in num_agents if n != 3]
+    return [CURRICULUM_NUM_AGENTS] if at_scale and curriculum(variant) else at_scale
+
+
+def starts_from(args, variant, num_agents, seed):
+    """The model.pt a run starts from: None for a run from scratch, "" while its 3-UAV run has not
+    finished."""
+    if num_agents == 3 or not curriculum(variant):
+        return None
+    folder = finished(run_folder(args, variant, 3, seed))
+    return os.path.join(folder, "model.pt") if folder else ""
+
+
 def command(args, variant, num_agents, seed, python=sys.executable):
+    """The run's command line; call it once starts_from() is not ""."""
     script, flags = VARIANTS[variant]
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
+    checkpoint = starts_from(args, variant, num_agents, seed)
+    if checkpoint:
+        flags = [*flags, "--init-from", checkpoint, *CURRICULUM]
+    elif num_agents != 3:
         # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
         # not much longer
         episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
@@ -227,6 +259,8 @@ def in_parallel(args, job, plan, what):
 
 
 def sweep(args, plan):
+    """The runs not finished yet: those from scratch or from 3 UAVs' finished runs first, then
+    those whose 3-UAV run this sweep made."""
     todo = [p for p in plan if finished(run_folder(args, *p)) is None]
     elsewhere = [p for p in todo if running_elsewhere(run_folder(args, *p))]
     todo = [p for p in todo if p not in elsewhere]
@@ -240,7 +274,15 @@ def sweep(args, plan):
     for p in elsewhere:
         marker = os.path.join(run_folder(args, *p), RUNNING)
         print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
-    return in_parallel(args, run, todo, "benchmark")
+    later = [p for p in todo if starts_from(args, *p) == ""]
+    failed = in_parallel(args, run, [p for p in todo if p not in later], "benchmark")
+    if later:
+        failed += in_parallel(
+            args, run, [p for p in later if starts_from(args, *p)], "benchmark, from 3 UAVs"
+        )
+    for variant, num_agents, seed in (p for p in later if starts_from(args, *p) == ""):
+        print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish")
+    return failed
 
 
 # ---------------------------------------------------------------------- the cost of an update round
@@ -333,15 +375,22 @@ def load_runs(args, variant, num_agents, seeds):
 
 
 def evaluations_at(args, variant, num_agents, seeds):
-    """Evaluations at N: of the runs trained on N, and zero-shot of the runs trained on 3 (the graph
-    rows)."""
-    trained = [e for e, _ in load_runs(args, variant, num_agents, seeds)]
-    zero_shot = [
-        e["by_num_agents"][str(num_agents)]
-        for e, _ in load_runs(args, variant, 3, seeds)
-        if str(num_agents) in e.get("by_num_agents", {})
-    ]
-    return trained, zero_shot
+    """Evaluations at N: of the runs trained at scale (a graph row's curriculum on 6 UAVs is also
+    evaluated on 9), and zero-shot of the runs trained on 3 (the graph rows)."""
+
+    def at(trained_on):
+        return [
+            e if trained_on == num_agents else e["by_num_agents"][str(num_agents)]
+            for e, _ in load_runs(args, variant, trained_on, seeds)
+            if trained_on == num_agents or str(num_agents) in e.get("by_num_agents", {})
+        ]
+
+    return at(CURRICULUM_NUM_AGENTS if curriculum(variant) else num_agents), at(3)
+
+
+def trained_label(variant):
+    """How a row's runs at scale were trained, as the table and the claims name it."""
+    return f" (3 → {CURRICULUM_NUM_AGENTS} UAVs)" if curriculum(variant) else ""
 
 
 def steps_cell(evaluations, score=False):
@@ -390,7 +439,7 @@ def table(args, variants, seeds):
         cells = [variant, returns, steps_cell(evaluations)]
         for n in (6, 9):
             trained, zero_shot = evaluations_at(args, variant, n, seeds)
-            parts = [steps_cell(trained, score=True)] if trained else []
+            parts = [steps_cell(trained, score=True) + trained_label(variant)] if trained else []
             parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
             cells.append("; ".join(parts) or "-")
         cells += [
@@ -523,7 +572,7 @@ def metric_values(args, variant, seeds, metric):
     if metric in ("steps at 6", "steps at 9"):
         trained, zero_shot = evaluations_at(args, variant, int(metric[-1]), seeds)
         return (
-            ([steps(e) for e in trained], "")
+            ([steps(e) for e in trained], trained_label(variant))
             if trained
             else ([steps(e) for e in zero_shot], " (zero-shot)")
         )
@@ -639,9 +688,10 @@ Every number is from the scripts' own noise-free evaluation: {episodes} fixed ep
 steps on `EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The
 reward is shared, so the three "return per agent" figures are the same team return. Steps to goal
 are over the episodes that covered every target, followed by the fraction of episodes that did. At
-N = 6 and 9, "zero-shot" marks a graph network trained on 3 UAVs and run on more. The score is
-`(R - R_random) / (R_oracle - R_random)` against the baselines at that
-N.{scale_note}
+N = 6 and 9, MADDPG and RMADDPG trained on N from scratch; a graph row's "3 → 6 UAVs" is its
+network trained on 3 UAVs, then on 6 ({' '.join(CURRICULUM[:4])}), and "zero-shot" its network
+trained on 3 run as it is. The score is `(R - R_random) / (R_oracle - R_random)` against the
+baselines at that N.{scale_note}
 
 ## Table 1 on this world
 
@@ -759,7 +809,11 @@ def main(argv=None):
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument(
-        "--num-agents", nargs="+", type=positive, default=[3], help="UAV counts to train on"
+        "--num-agents",
+        nargs="+",
+        type=positive,
+        default=[3],
+        help="UAV counts to train on (a graph row at scale: the curriculum on 6, evaluated on 9)",
     )
     parser.add_argument(
         "--seeds-at-scale",
@@ -811,17 +865,27 @@ def main(argv=None):
     plan = [(v, n, s) for n in args.num_agents if n == 3 for s in args.seeds for v in args.variants]
     seeds_at_scale = args.seeds[: args.seeds_at_scale]  # every seed when the flag is not given
     plan += [
-        (v, n, s) for s in seeds_at_scale for v in args.variants for n in args.num_agents if n != 3
+        (v, n, s)
+        for s in seeds_at_scale
+        for v in args.variants
+        for n in counts_at_scale(v, args.num_agents)
     ]
     if args.update_cost:
         print(cost_table(args))
         return 0
-    if args.print_sbatch:
-        print(sbatch_script(args, plan, argv))
-        return 0
-    if args.print_commands:
-        for p in plan:
-            print(shlex.join(command(args, *p, python="python")))
+    if args.print_sbatch or args.print_commands:
+        waiting = [p for p in plan if starts_from(args, *p) == ""]
+        if waiting:  # on stderr: the printed lines stay commands
+            print(
+                f"{len(waiting)} runs start from 3-UAV runs that have not finished: print the "
+                "commands again once they have",
+                file=sys.stderr,
+            )
+        ready = [p for p in plan if p not in waiting]
+        if ready and args.print_sbatch:
+            print(sbatch_script(args, ready, argv))
+        elif ready:
+            print("\n".join(shlex.join(command(args, *p, python="python")) for p in ready))
         return 0
     if args.report_only:
         failed = []

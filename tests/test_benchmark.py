@@ -108,6 +108,11 @@ def test_printed_commands_run(tmp_path):
     assert done.returncode == 0 and benchmark["finished"](str(tmp_path / "runs" / "graph__n3__s1"))
 
 
+def value_of(argv, flag):
+    """The value of a flag in a printed command line."""
+    return argv[argv.index(flag) + 1]
+
+
 def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes(tmp_path):
     code, printed = sweep(
         tmp_path,
@@ -118,26 +123,14 @@ def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes
         "--seeds",
         "1",
         "2",
-        variants=["Graph"],
+        variants=["MADDPG"],
     )
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
-    assert code == 0 and [argv[argv.index("--num-agents") + 1] for argv in runs] == [
-        "3",
-        "3",
-        "9",
-        "9",
-    ]
-    trained_on_3, trained_on_9 = (
-        runs[0][: runs[0].index("--num-agents")],
-        runs[2][: runs[2].index("--num-agents")],
-    )
-    script_default = runpy.run_path(str(ROOT / "graph_maddpg.py"), run_name="graph_maddpg")[
-        "Args"
-    ]().total_episodes
-    # no zero-shot from 9
-    assert "--eval-num-agents" in trained_on_3 and "--eval-num-agents" not in trained_on_9
-    assert trained_on_9[-2:] == ["--total-episodes", str(script_default // 3)]
-    assert "--total-episodes" not in trained_on_3  # the script's own default
+    assert code == 0 and [value_of(argv, "--num-agents") for argv in runs] == ["3", "3", "9", "9"]
+    script_default = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg")["Args"]()
+    assert value_of(runs[2], "--total-episodes") == str(script_default.total_episodes // 3)
+    # the script's own default (the quick budget's flags come after --num-agents)
+    assert "--total-episodes" not in runs[0][: runs[0].index("--num-agents")]
 
 
 def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
@@ -153,13 +146,42 @@ def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
         "3",
         "--seeds-at-scale",
         "1",
-        variants=["Graph"],
+        variants=["MADDPG"],
     )
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
     assert code == 0
-    assert [
-        (argv[argv.index("--num-agents") + 1], argv[argv.index("--seed") + 1]) for argv in runs
-    ] == [("3", "1"), ("3", "2"), ("3", "3"), ("6", "1")]
+    assert [(value_of(argv, "--num-agents"), value_of(argv, "--seed")) for argv in runs] == [
+        ("3", "1"),
+        ("3", "2"),
+        ("3", "3"),
+        ("6", "1"),
+    ]
+
+
+def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path):
+    """The README's curriculum: it waits for the 3-UAV run of its seed, starts from its model.pt,
+    and its evaluation on 9 UAVs fills the N = 9 column beside the zero-shot one."""
+    out, _, _ = quick
+    row, counts = "GT on critic and actor", ["--num-agents", "3", "6", "9"]
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", row]
+        assert benchmark["main"]([*argv, *counts, "--print-commands"]) == 0
+    printed = [shlex.split(line) for line in stdout.getvalue().splitlines()]
+    assert [value_of(argv, "--num-agents") for argv in printed] == ["3"]  # 6 and 9: one run
+    assert "1 runs start from 3-UAV runs that have not finished" in stderr.getvalue()
+    three, six = (tmp_path / "runs" / f"{benchmark['slug'](row)}__n{n}__s1" for n in (3, 6))
+    shutil.copytree(out / "runs" / three.name, three)
+    code, printed = sweep(tmp_path, *counts, variants=[row])
+    assert code == 0 and "2 runs: 1 finished before, 1 to run" in printed
+    with open(os.path.join(benchmark["finished"](str(six)), "args.json")) as f:
+        trained = json.load(f)
+    assert trained["init_from"] == os.path.join(benchmark["finished"](str(three)), "model.pt")
+    assert trained["num_agents"] == 6 and trained["noise_start"] == 0.05
+    assert trained["eval_num_agents"] == [3, 9]
+    line = next(line for line in printed.splitlines() if line.startswith(f"| {row} |"))
+    at_nine = line.split(" | ")[4]
+    assert "(3 → 6 UAVs); " in at_nine and at_nine.endswith("zero-shot")
 
 
 def test_bad_counts_end_in_one_sentence(tmp_path, capsys):
