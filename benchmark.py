@@ -13,11 +13,13 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
 
-At scale, MADDPG and R-MADDPG train on each N from scratch; a graph row's network cannot get there
-from scratch, so it takes the README's curriculum: its 3-UAV network of the same seed trained on 6
-UAVs, evaluated on 6 and 9. A run whose eval.json exists is skipped, so an interrupted sweep resumes where it stopped; a run
-that fails is reported with its log and the others go on. A run in progress in another sweep on this
-machine is left to it. Plots and the table are made from whatever runs have finished.
+At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
+or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
+of the same seed trained on 6 UAVs, evaluated on 6 and 9; a sweep runs it once that 3-UAV run is
+done, and --print-commands prints it only then. A run whose eval.json exists is skipped, so an
+interrupted sweep resumes where it stopped; a run that fails is reported with its log and the others
+go on. A run in progress in another sweep on this machine is left to it. Plots and the table are
+made from whatever runs have finished.
 """
 
 import argparse
