@@ -468,6 +468,40 @@ def table(args, variants, seeds):
     return "\n".join(lines)
 
 
+def short_table(args, variants, seeds):
+    """Table 1 in short, the means over seeds of its main cells: the table the README copies."""
+
+    def mean(evaluations, key, digits):
+        return f"{np.mean([e[key] for e in evaluations]):.{digits}f}" if evaluations else "-"
+
+    def at_scale(evaluations):  # trained on more, zero-shot
+        return " / ".join(
+            f"{mean(e, 'normalized_score', 2)} ({mean(e, 'success_rate', 2)})" if e else "-"
+            for e in evaluations
+        )
+
+    lines = [
+        "| row | seeds | score, N = 3 | success | steps to goal | N = 6: score (success), trained on "
+        "more / zero-shot | N = 9: the same | training s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for variant in variants:
+        runs = load_runs(args, variant, 3, seeds)
+        evaluations = [e for e, _ in runs]
+        steps = [e["steps_to_goal_mean"] for e in evaluations if e["steps_to_goal_mean"]]
+        cells = [
+            variant,
+            str(len(runs)),
+            mean(evaluations, "normalized_score", 3),
+            mean(evaluations, "success_rate", 2),
+            f"{np.mean(steps):.1f}" if steps else "-",
+            *(at_scale(evaluations_at(args, variant, n, seeds)) for n in (6, 9)),
+            f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------- the paper's claims
 # (claim of the paper's Table 1, metric, the row it says does better, the rows it says do worse,
 # what those rows differ in: one thing where a controlled pair exists, else every difference)
@@ -698,6 +732,10 @@ baselines at that N.{scale_note}
 ## Table 1 on this world
 
 {text}
+
+In short (means over seeds; the README's table):
+
+{short_table(args, args.variants, args.seeds)}
 
 ## Table 1 of the paper (Wei et al. 2023, their closed simulator)
 

@@ -211,6 +211,8 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     report = (out / "RESULTS.md").read_text()
     assert "from 2 of 2 planned runs" in report and "torch 2.13.0" in report
     assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in report  # the paper's own row
+    short = report.partition("In short")[2].partition("\n\n## ")[0]
+    assert short.count("\n| MADDPG | 1 | ") == 1 and "\n| GT on critic and actor | 1 | " in short
     claim = next(
         line
         for line in report.splitlines()
