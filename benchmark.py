@@ -80,6 +80,11 @@ PAPER_TABLE_1 = {
 }
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
+RECORDS = "runs.json"
+"""beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
+committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
+RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
+"""the progress.csv columns that the curves and the table read, kept at most 200 rows a run"""
 READING_MARK = (
     "<!-- Below this line the file is written by hand; benchmark.py --results keeps it. -->"
 )
@@ -137,8 +142,15 @@ def starts_from(args, variant, num_agents, seed):
     finished."""
     if num_agents == 3 or not curriculum(variant):
         return None
-    folder = finished(run_folder(args, variant, 3, seed))
-    return os.path.join(folder, "model.pt") if folder else ""
+    return model_of(run_folder(args, variant, 3, seed)) or ""
+
+
+def model_of(folder):
+    """A finished run's model.pt, or None (not finished, or restored from the records without
+    it)."""
+    done = finished(folder)
+    model = done and os.path.join(done, "model.pt")
+    return model if model and os.path.isfile(model) else None
 
 
 def command(args, variant, num_agents, seed, python=sys.executable):
@@ -174,6 +186,60 @@ def finished(folder):
     """The run's folder (the script's own sub-folder) once its eval.json exists, else None."""
     done = sorted(glob.glob(os.path.join(folder, "*", "eval.json")))
     return os.path.dirname(done[-1]) if done else None
+
+
+def records_path(args):
+    return os.path.join(os.path.dirname(os.path.abspath(args.results)), "results", RECORDS)
+
+
+def save_records(args, plan):
+    """Add every finished run of the plan to the records beside the report (others are kept)."""
+    path = records_path(args)
+    records = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            records = json.load(f)
+    for p in plan:
+        folder = finished(run_folder(args, *p))
+        if not folder:
+            continue
+        with open(os.path.join(folder, "eval.json")) as f, open(
+            os.path.join(folder, "args.json")
+        ) as g, open(os.path.join(folder, "progress.csv")) as h:
+            evaluation, run_args, rows = json.load(f), json.load(g), list(csv.DictReader(h))
+        kept = sorted({*range(0, len(rows), -(-len(rows) // 200)), len(rows) - 1})
+        records[os.path.basename(run_folder(args, *p))] = {
+            "finished_at": os.path.getmtime(os.path.join(folder, "eval.json")),
+            "folder": os.path.basename(folder),
+            "args": run_args,
+            "eval": evaluation,
+            "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept],
+        }
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(dict(sorted(records.items())), f, indent=1)
+
+
+def restore_records(args, plan):
+    """Write a run folder (eval.json, args.json, the recorded progress rows; no model.pt) for each
+    run of the plan that the records hold and this machine has not finished."""
+    if not os.path.exists(records_path(args)):
+        return
+    with open(records_path(args)) as f:
+        records = json.load(f)
+    for p in plan:
+        record = records.get(os.path.basename(run_folder(args, *p)))
+        if record is None or finished(run_folder(args, *p)):
+            continue
+        folder = os.path.join(run_folder(args, *p), record["folder"])
+        os.makedirs(folder, exist_ok=True)
+        with open(os.path.join(folder, "args.json"), "w") as f:
+            json.dump(record["args"], f, indent=2)
+        with open(os.path.join(folder, "progress.csv"), "w", newline="") as f:
+            csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+        with open(os.path.join(folder, "eval.json"), "w") as f:
+            json.dump(record["eval"], f, indent=2)
+        os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
 
 
 def running_elsewhere(folder):
@@ -217,7 +283,7 @@ def re_evaluate(args, variant, num_agents, seed):
     gives as when it finished.
     """
     log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
-    folder = finished(run_folder(args, variant, num_agents, seed))  # main passes finished runs only
+    folder = finished(run_folder(args, variant, num_agents, seed))  # main passes runs with a model
     evaluation = os.path.join(folder, "eval.json")
     with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
         checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
@@ -283,7 +349,10 @@ def sweep(args, plan):
             args, run, [p for p in later if starts_from(args, *p)], "benchmark, from 3 UAVs"
         )
     for variant, num_agents, seed in (p for p in later if starts_from(args, *p) == ""):
-        print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish")
+        print(
+            f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish, or "
+            "was restored from the records without its model.pt"
+        )
     return failed
 
 
@@ -927,11 +996,13 @@ def main(argv=None):
         elif ready:
             print("\n".join(shlex.join(command(args, *p, python="python")) for p in ready))
         return 0
+    if args.results:
+        restore_records(args, plan)
     if args.report_only:
         failed = []
     elif args.re_evaluate:
         failed = in_parallel(
-            args, re_evaluate, [p for p in plan if finished(run_folder(args, *p))], "re-evaluate"
+            args, re_evaluate, [p for p in plan if model_of(run_folder(args, *p))], "re-evaluate"
         )
     else:
         failed = sweep(args, plan)
@@ -949,6 +1020,7 @@ def main(argv=None):
     print(f"table and curves written to {args.output_dir}")
     if args.results:
         write_results(args, plan, text, argv)
+        save_records(args, plan)
         print(f"report written to {args.results}")
     return 1 if failed else 0
 

@@ -65,6 +65,35 @@ def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
     assert sorted(os.listdir(folder)) == [benchmark["RUNNING"]]
 
 
+def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resumes(
+    quick, tmp_path
+):
+    """Run folders are not committed, results/runs.json is: on a clone that has only it, a sweep
+    counts the recorded runs as finished and reports them as the machine that ran them did."""
+    out, _, printed_there = quick
+    (tmp_path / "results").mkdir()
+    shutil.copy(out / "results" / benchmark["RECORDS"], tmp_path / "results")
+    code, printed = sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"))
+    assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
+    rows = [f"| {row} |" for row in ROWS]
+    assert [l for l in printed.splitlines() if l.startswith(tuple(rows))] == [
+        l for l in printed_there.splitlines() if l.startswith(tuple(rows))
+    ]
+    assert not list((tmp_path / "runs").rglob("model.pt"))  # the records hold no networks
+    # so the curriculum cannot start from a recorded 3-UAV run: said, not failed
+    row = "GT on critic and actor"
+    code, printed = sweep(
+        tmp_path,
+        "--num-agents",
+        "3",
+        "6",
+        "--results",
+        str(tmp_path / "RESULTS.md"),
+        variants=[row],
+    )
+    assert code == 0 and f"not run: {row}, N = 6, seed 1: its 3-UAV run did not finish" in printed
+
+
 def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
     gone = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
