@@ -568,6 +568,14 @@ def short_table(args, variants, seeds):
             f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    episodes, max_steps = evaluation_budget(args)
+    oracle = [
+        env_wargame.baselines(n, episodes=episodes, max_steps=max_steps)["oracle"]
+        for n in (3, 6, 9)
+    ]
+    steps, success = f"{oracle[0]['steps_to_goal_mean']:.1f}", f"{oracle[0]['success_rate']:.2f}"
+    scale = [f"1.00 ({b['success_rate']:.2f})" for b in oracle[1:]]  # its score is 1 by definition
+    lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | - |")
     return "\n".join(lines)
 
 
