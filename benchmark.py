@@ -550,8 +550,8 @@ def short_table(args, variants, seeds):
         )
 
     lines = [
-        "| row | seeds | score, N = 3 | success | steps to goal | N = 6: score (success), trained on "
-        "more / zero-shot | N = 9: the same | training s |",
+        "| row | seeds | score, N = 3 | success | steps to goal "
+        "| N = 6: score (success), trained on more / zero-shot | N = 9: the same | training s |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for variant in variants:

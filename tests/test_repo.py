@@ -1,5 +1,7 @@
 """The repository's promises: the README's quick start is what CI runs."""
 
+import json
+import os
 import pathlib
 import re
 
@@ -68,3 +70,16 @@ def test_results_md_is_the_benchmarks_own_report():
     assert re.search(f"Written by `{re.escape(command)}( --report-only| --re-evaluate)?`", report)
     for picture in re.findall(r"\]\((results/[\w.]+\.png)\)", report):
         assert (ROOT / picture).is_file(), picture
+    # the records a fresh clone resumes from name no folder of the machine that ran them
+    with open(ROOT / "results" / "runs.json") as f:
+        records = json.load(f)
+    paths = [r["args"][k] for r in records.values() for k in ("output_dir", "init_from")]
+    assert records and not [p for p in paths if os.path.isabs(p)]
+
+
+def test_the_readmes_results_table_is_the_reports_own():
+    """The README copies RESULTS.md's table in short, every line of it, and types no number."""
+    results = (ROOT / "README.md").read_text().split("## Results", 1)[1].split("\n## ", 1)[0]
+    table = [line for line in results.splitlines() if line.startswith("|")]
+    short = (ROOT / "RESULTS.md").read_text().split("In short", 1)[1].split("\n## ", 1)[0]
+    assert table and table == [line for line in short.splitlines() if line.startswith("|")]
