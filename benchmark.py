@@ -216,8 +216,9 @@ def save_records(args, plan):
             "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept],
         }
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(dict(sorted(records.items())), f, indent=1)
+    with open(path, "w") as f:  # a run per line: a new run is a one-line diff
+        lines = [f"{json.dumps(k)}: {json.dumps(v)}" for k, v in sorted(records.items())]
+        f.write("{\n" + ",\n".join(lines) + "\n}\n")
 
 
 def restore_records(args, plan):
