@@ -949,12 +949,14 @@ def main(argv=None):
         "--quick", action="store_true", help="a tiny budget per run: the pipeline, not results"
     )
     parser.add_argument(
-        "--print-commands", action="store_true", help="print one command line per run and stop"
+        "--print-commands",
+        action="store_true",
+        help="print one command line per run not finished yet and stop",
     )
     parser.add_argument(
         "--print-sbatch",
         action="store_true",
-        help="print a Slurm array job, one task per run, and stop",
+        help="print a Slurm array job, one task per run not finished yet, and stop",
     )
     parser.add_argument(
         "--report-only",
@@ -991,22 +993,25 @@ def main(argv=None):
     if args.update_cost:
         print(cost_table(args))
         return 0
+    if args.results:  # recorded runs count as finished, here as on the machine that ran them
+        restore_records(args, plan)
     if args.print_sbatch or args.print_commands:
-        waiting = [p for p in plan if starts_from(args, *p) == ""]
-        if waiting:  # on stderr: the printed lines stay commands
+        done = [p for p in plan if finished(run_folder(args, *p))]
+        waiting = [p for p in plan if p not in done and starts_from(args, *p) == ""]
+        if done:  # on stderr: the printed lines stay commands
+            print(f"{len(done)} runs finished before: not printed", file=sys.stderr)
+        if waiting:
             print(
                 f"{len(waiting)} runs start from 3-UAV runs that have not finished: print the "
                 "commands again once they have",
                 file=sys.stderr,
             )
-        ready = [p for p in plan if p not in waiting]
+        ready = [p for p in plan if p not in done and p not in waiting]
         if ready and args.print_sbatch:
             print(sbatch_script(args, ready, argv))
         elif ready:
             print("\n".join(shlex.join(command(args, *p, python="python")) for p in ready))
         return 0
-    if args.results:
-        restore_records(args, plan)
     if args.report_only:
         failed = []
     elif args.re_evaluate:

@@ -53,6 +53,13 @@ def test_a_second_sweep_skips_finished_runs(quick):
     code, printed = sweep(out)
     assert code == 0 and "2 finished before, 0 to run" in printed
     assert sorted(os.listdir(out / "runs" / "maddpg__n3__s1")) == before
+    # nor are they handed to GNU parallel or a Slurm array again
+    for flag in ("--print-commands", "--print-sbatch"):
+        stdout, stderr = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            argv = ["--quick", "--seeds", "1", "--output-dir", str(out), "--variants", *ROWS]
+            assert benchmark["main"]([*argv, flag]) == 0
+        assert stdout.getvalue() == "" and "2 runs finished before" in stderr.getvalue()
 
 
 def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
