@@ -784,8 +784,7 @@ def write_results(args, plan, text, argv):
     scale_seeds = args.seeds[: args.seeds_at_scale]
     scale_note = (
         f" The runs trained on more than 3 UAVs are of seed {', '.join(map(str, scale_seeds))} "
-        "only "
-        "(`--seeds-at-scale`)."
+        "only (`--seeds-at-scale`)."
         if scale_seeds != args.seeds and set(args.num_agents) != {3}
         else ""
     )
@@ -818,8 +817,7 @@ In short (means over seeds; the README's table):
 ## Table 1 of the paper (Wei et al. 2023, their closed simulator)
 
 Average reward per agent, average steps to reach the goal at 3 / 6 / 9 agents, decision time per
-step in ms.
-Their world and reward scale differ from this one, so only orderings compare.
+step in ms. Their world and reward scale differ from this one, so only orderings compare.
 
 | row | reward per agent | steps to goal, N = 3 / 6 / 9 | decision ms |
 |---|---|---|---|
@@ -829,10 +827,9 @@ Their world and reward scale differ from this one, so only orderings compare.
 
 Computed from the runs above. Steps here count a failed episode as the whole horizon of {horizon}
 steps, as the paper's "1000+" does, so rows that all fail tie at the horizon ("not decided").
-"Within the seeds' spread": the gap
-between the means is smaller than the sum of their std. Each claim names what its rows differ in:
-where the paper's rows differ in several things at once, a controlled pair of rows of the
-transformer script (one flag apart) reads the claim on one of them.
+"Within the seeds' spread": the gap between the means is smaller than the sum of their std. Each
+claim names what its rows differ in: where the paper's rows differ in several things at once, a
+controlled pair of rows of the transformer script (one flag apart) reads the claim on one of them.
 
 {check_claims(args, args.seeds)}
 
