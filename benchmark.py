@@ -115,15 +115,57 @@ def run_folder(args, variant, num_agents, seed):
 
 
 def script_defaults(script, *names):
-    """The defaults of these Args fields of a script, read from its source (sized for 3 UAVs)."""
+    """The defaults of these Args fields of a script (of every field whose default is a literal,
+    when no name is given), read from its source (sized for 3 UAVs)."""
     with open(os.path.join(ROOT, f"{script}.py")) as f:
         tree = ast.parse(f.read())
     body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    return {
-        a.target.id: ast.literal_eval(a.value)
-        for a in body
-        if isinstance(a, ast.AnnAssign) and a.target.id in names
-    }
+    defaults = {}
+    for a in body:
+        if isinstance(a, ast.AnnAssign) and (a.target.id in names or not names):
+            try:
+                defaults[a.target.id] = ast.literal_eval(a.value)
+            except ValueError:  # an expression, such as eval_num_agents' default
+                continue
+    return defaults
+
+
+def training_args(variant):
+    """The Args a row trains with on 3 UAVs: its script's defaults with its flags applied (the
+    evaluation's fields and the run's name left out)."""
+    script, flags = VARIANTS[variant]
+    values = script_defaults(script)
+    for i, flag in enumerate(flags):
+        if not flag.startswith("--"):
+            continue
+        name, given = flag[2:].replace("-", "_"), []
+        for value in flags[i + 1 :]:
+            if value.startswith("--"):
+                break
+            given.append(ast.literal_eval(value))
+        if name.startswith("no_") and not given:
+            values[name[3:]] = False
+        else:
+            values[name] = given[0] if len(given) == 1 else tuple(given) if given else True
+    return {k: v for k, v in values.items() if k != "exp_name" and not k.startswith("eval_")}
+
+
+def args_apart(variant, other):
+    """The Args that two rows train with differently, `name this against that`, for the fields of
+    both scripts."""
+
+    def text(value):
+        return (
+            f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+        )
+
+    mine, theirs = training_args(variant), training_args(other)
+    apart = [
+        f"{name} {text(mine[name])} against {text(theirs[name])}"
+        for name in sorted(mine.keys() & theirs.keys())
+        if mine[name] != theirs[name]
+    ]
+    return ", ".join(apart) or "none"
 
 
 def curriculum(variant):
@@ -597,43 +639,42 @@ CLAIMS = [
         "reward",
         "RMADDPG",
         ["MADDPG"],
-        "a GRU in every network, and a 2e5 buffer and 56,000 episodes against 1e6 and 120,000",
+        "a GRU in every network",
     ),
     (
         "MADDPG earns more than the graph convolution alone",
         "reward",
         "MADDPG",
         ["Graph"],
-        "shared graph filters against per-agent layers, 16 channels against 64, 80,000 episodes "
-        "against 120,000",
+        "per-agent layers against shared graph filters",
     ),
     (
         "Attention earns more than graph convolution",
         "reward",
         "GT on critic and actor",
         ["GT script, graph filters"],
-        "attention against graph filters in both networks, nothing else",
+        "attention against graph filters in both networks",
     ),
     (
         "The RNN earns more than no RNN, in the graph transformer",
         "reward",
         "GT on critic and actor",
         ["GT script, no RNN"],
-        "GRU states carried through the episode against zeroed ones, nothing else",
+        "GRU states carried through the episode against zeroed ones",
     ),
     (
         "GT on critic and actor earns more than on either alone",
         "reward",
         "GT on critic and actor",
         ["GT on actor", "GT on critic"],
-        "attention in the other network, nothing else",
+        "attention in the other network too",
     ),
     (
         "GT on actor earns more than GT on critic",
         "reward",
         "GT on actor",
         ["GT on critic"],
-        "which network has the attention, nothing else",
+        "which network has the attention",
     ),
     (
         "GT on critic and actor reaches the goal in the fewest steps, N = 3",
@@ -647,14 +688,14 @@ CLAIMS = [
         "steps at 6",
         "GT on critic and actor",
         ["MADDPG", "RMADDPG"],
-        "everything, as in the first claim",
+        "everything, and the training at scale: the curriculum against from scratch",
     ),
     (
         "GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9",
         "steps at 9",
         "GT on critic and actor",
         ["MADDPG", "RMADDPG"],
-        "everything, as in the first claim",
+        "as at N = 6",
     ),
     (
         "MADDPG takes the least time per decision",
@@ -742,6 +783,12 @@ def check_claims(args, seeds):
         else:
             others = [values for row, (values, _) in measured.items() if row != better]
             result = verdict(measured[better][0], others, higher_is_better)
+        if len(worse) <= 2 and metric not in ("steps at 6", "steps at 9"):
+            # a pair of rows (or two) on 3 UAVs: the Args they train with apart, off the scripts
+            difference += "; Args: " + "; ".join(
+                (f"against {row}, " if len(worse) > 1 else "") + args_apart(better, row)
+                for row in worse
+            )
         lines.append(f"| {claim} | {difference} | {evidence if measured else '-'} | {result} |")
     return "\n".join(lines)
 

@@ -259,21 +259,42 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     )
     # neither ran
     assert (
-        "| GT on actor earns more than GT on critic | which network has the attention, nothing "
-        "else | - | not measured |" in report
+        "| GT on actor earns more than GT on critic | which network has the attention; Args: "
+        "actor_transformer True against False, critic_transformer False against True | - "
+        "| not measured |" in report
     )
-    # one of two ran; each claim names what its rows differ in
+    # one of two ran; each claim names what its rows differ in, the Args read off the scripts
     rnn_claim = next(line for line in report.splitlines() if "| RMADDPG earns more than" in line)
-    assert "| a GRU in every network, and a 2e5 buffer" in rnn_claim
+    assert (
+        "| a GRU in every network; Args: buffer_size 200,000 against 1,000,000, total_episodes "
+        "56,000 against 120,000 |" in rnn_claim
+    )
     assert "| return per agent: MADDPG " in rnn_claim
     assert (
-        "| Attention earns more than graph convolution | attention against graph filters" in report
+        "| Attention earns more than graph convolution | attention against graph filters in both "
+        "networks; Args: actor_transformer True against False, critic_transformer True against "
+        "False |" in report
     )
     fewest_steps = next(line for line in report.splitlines() if "fewest steps, N = 3" in line)
     # 20 quick steps: a tie
     assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")
     for name in benchmark["FIGURES"]:
         assert f"](results/{name})" in report and (out / "results" / name).is_file()
+
+
+def test_the_controlled_rows_are_one_setting_of_the_transformer_script_apart():
+    """What the claims table says two rows differ in is read off the scripts and their flags, so
+    a default moved in a script shows there."""
+    apart = benchmark["args_apart"]
+    full = "GT on critic and actor"
+    assert apart(full, "GT script, no RNN") == "rnn True against False"
+    assert apart(full, "GT on critic") == "actor_transformer True against False"
+    assert apart(full, "GT script, graph filters") == (
+        "actor_transformer True against False, critic_transformer True against False"
+    )
+    # Graph against MADDPG is more than its graph filters: the table says so
+    assert "critic_lr 0.01 against 0.001" in apart("MADDPG", "Graph")
+    assert "hidden_dim 64 against 16" in apart("MADDPG", "Graph")
 
 
 def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quick, tmp_path):
