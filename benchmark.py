@@ -26,12 +26,15 @@ import argparse
 import ast
 import concurrent.futures
 import csv
+import dataclasses
 import datetime
+import functools
 import glob
 import importlib.metadata
 import json
 import os
 import platform
+import runpy
 import shlex
 import shutil
 import subprocess
@@ -115,38 +118,24 @@ def run_folder(args, variant, num_agents, seed):
 
 
 def script_defaults(script, *names):
-    """The defaults of these Args fields of a script (of every field whose default is a literal,
-    when no name is given), read from its source (sized for 3 UAVs)."""
+    """The defaults of these Args fields of a script, read from its source (sized for 3 UAVs)."""
     with open(os.path.join(ROOT, f"{script}.py")) as f:
         tree = ast.parse(f.read())
     body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
-    defaults = {}
-    for a in body:
-        if isinstance(a, ast.AnnAssign) and (a.target.id in names or not names):
-            try:
-                defaults[a.target.id] = ast.literal_eval(a.value)
-            except ValueError:  # an expression, such as eval_num_agents' default
-                continue
-    return defaults
+    return {
+        a.target.id: ast.literal_eval(a.value)
+        for a in body
+        if isinstance(a, ast.AnnAssign) and a.target.id in names
+    }
 
 
+@functools.cache
 def training_args(variant):
-    """The Args a row trains with on 3 UAVs: its script's defaults with its flags applied (the
+    """The Args a row trains with on 3 UAVs, as its script's own parse_args reads its flags (the
     evaluation's fields and the run's name left out)."""
     script, flags = VARIANTS[variant]
-    values = script_defaults(script)
-    for i, flag in enumerate(flags):
-        if not flag.startswith("--"):
-            continue
-        name, given = flag[2:].replace("-", "_"), []
-        for value in flags[i + 1 :]:
-            if value.startswith("--"):
-                break
-            given.append(ast.literal_eval(value))
-        if name.startswith("no_") and not given:
-            values[name[3:]] = False
-        else:
-            values[name] = given[0] if len(given) == 1 else tuple(given) if given else True
+    parse_args = runpy.run_path(os.path.join(ROOT, f"{script}.py"), run_name=script)["parse_args"]
+    values = dataclasses.asdict(parse_args(flags))
     return {k: v for k, v in values.items() if k != "exp_name" and not k.startswith("eval_")}
 
 
