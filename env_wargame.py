@@ -40,32 +40,29 @@ a graph network trained there meets no larger neighbourhood on 6 or 9.
     obs, info = env.reset()                      # obs [E, N, obs_dim] float32
     obs, rewards, terminated, truncated, info = env.step(actions)  # actions [E, N, 3]
 
-Run `python env_wargame.py` for a demo (baselines, a picture, env speed) and
+The file reads top to bottom: the world (WargameEnv, its oracle), the evaluation
+protocol that defines every score (rollout, summarize, baselines,
+normalized_score, evaluate), the episode picture and the demo. Run
+`python env_wargame.py` for the demo (baselines, a picture, env speed) and
 `python env_wargame.py --benchmark` for the speed table.
 """
 
 import argparse
-import csv
 import functools
 import itertools
-import json
 import math
 import os
-import signal
 import time
 
 import numpy as np
 import pymunk
 import pymunk.batch
-from tqdm import tqdm
 
 PIXELS_PER_UNIT = 100.0
-"""pymunk's default tolerances (collision slop 0.1) assume pixel units: one world unit is 100 of
-them"""
+"""pymunk's default tolerances (collision slop 0.1) assume pixel units: a world unit is 100"""
 UAV_COLLISION_TYPE = 1
 EVAL_SEED = 1_000_003
-"""seed of the fixed evaluation episodes; training runs seed their envs from small integers, never
-this"""
+"""seed of the fixed evaluation episodes; training runs seed their envs from small integers"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
 """the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
 
@@ -81,100 +78,53 @@ class WargameEnv:
     act_dim = 3
     """per UAV: thrust x, thrust y, climb rate, each in [-1, 1]"""
 
-    def __init__(
-        self,
-        num_agents=3,
-        num_radars=None,
-        num_envs=1,
-        max_steps=25,
-        seed=None,
-        *,
-        assigned_goals=False,
-        arena_size=1.0,
-        comm_range=1.0,
-        comm_neighbours=2,
-        sensor_range=1.0,
-        k_targets=3,
-        k_mates=2,
-        k_radars=2,
-        uav_radius=0.05,
-        goal_radius=0.1,
-        max_speed=1.0,
-        max_accel=4.0,
-        damping=0.25,
-        climb_rate=0.5,
-        z_min=0.1,
-        z_max=1.0,
-        z_separation=0.1,
-        radar_range_low=0.2,
-        radar_range_high=0.7,
-        detect_penalty=0.1,
-        beta=None,
-        dt=0.1,
-        substeps=None,
-    ):
+    def __init__(self, num_agents=3, num_radars=None, num_envs=1, max_steps=25, seed=None, *,
+                 assigned_goals=False, arena_size=1.0, comm_range=1.0, comm_neighbours=2,
+                 sensor_range=1.0, k_targets=3, k_mates=2, k_radars=2, uav_radius=0.05,
+                 goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
+                 z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
+                 radar_range_high=0.7, detect_penalty=0.1, beta=None, dt=0.1, substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
             # substeps 30% of head-on crossings went through; tests/test_env.py has the probe)
             substeps = math.ceil(2 * max_speed * dt / (uav_radius / 2))
-        for name, value in [
-            ("num_agents", num_agents),
-            ("num_envs", num_envs),
-            ("max_steps", max_steps),
-            ("k_targets", k_targets),
-            ("k_mates", k_mates),
-            ("k_radars", k_radars),
-            ("comm_neighbours", comm_neighbours),
-            ("substeps", substeps),
-        ]:
+        positive = dict(num_agents=num_agents, num_envs=num_envs, max_steps=max_steps,
+                      k_targets=k_targets, k_mates=k_mates, k_radars=k_radars,
+                      comm_neighbours=comm_neighbours, substeps=substeps)
+        for name, value in positive.items():
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if num_radars is None:
-            # 2 radars per 3 UAVs: the same density at every N
-            num_radars = max(1, round(2 * num_agents / 3))
+            num_radars = max(1, round(2 * num_agents / 3))  # 2 radars per 3 UAVs at every N
         if not isinstance(num_radars, (int, np.integer)) or num_radars < 0:
             raise ValueError(f"num_radars must be a non-negative integer, got {num_radars!r}")
         if not z_min < z_max:
             raise ValueError(f"z_min must be below z_max, got {z_min} and {z_max}")
-        self.num_agents, self.num_radars, self.num_envs, self.max_steps = (
-            num_agents,
-            num_radars,
-            num_envs,
-            max_steps,
-        )
+        self.num_agents, self.num_radars = num_agents, num_radars
+        self.num_envs, self.max_steps = num_envs, max_steps
         self.assigned_goals = assigned_goals
         self.k_targets, self.k_mates, self.k_radars = k_targets, k_mates, k_radars
         self.arena_half = arena_size * math.sqrt(num_agents / 3)  # half the side; area grows with N
-        self.comm_range, self.comm_neighbours, self.sensor_range = (
-            comm_range,
-            comm_neighbours,
-            sensor_range,
-        )
+        self.comm_range, self.comm_neighbours = comm_range, comm_neighbours
+        self.sensor_range = sensor_range
         self.uav_radius, self.goal_radius = uav_radius, goal_radius
-        self.max_speed, self.max_accel, self.damping, self.climb_rate = (
-            max_speed,
-            max_accel,
-            damping,
-            climb_rate,
-        )
-        self.z_min, self.z_max, self.z_separation = z_min, z_max, z_separation
+        self.max_speed, self.max_accel, self.damping = max_speed, max_accel, damping
+        self.climb_rate, self.z_min, self.z_max, self.z_separation = (climb_rate, z_min, z_max,
+                                                                      z_separation)
         self.radar_range_low, self.radar_range_high = radar_range_low, radar_range_high
         self.detect_penalty, self.dt, self.substeps = detect_penalty, dt, substeps
-        # Colliding must never pay better than any outcome without a collision: beta >= the largest
-        # distance sum.
+        # colliding must never pay better than any outcome without one: beta >= the largest
+        # distance sum
         self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
-        # self (x, y, z, vx, vy) + k targets (dx, dy, present) + k teammates (dx, dy, dz,
-        # present) + k radars (dx, dy, sees_me, present)
+        # self (x, y, z, vx, vy) + k targets (dx, dy, present)
+        #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
         self.obs_dim = 5 + 3 * k_targets + 4 * k_mates + 4 * k_radars
         self._agent_index = np.arange(num_agents)
-        self._env_grid, self._agent_grid = (
-            np.arange(num_envs)[:, None, None],
-            np.arange(num_agents)[None, :, None],
-        )
-        self._not_self = np.broadcast_to(
-            ~np.eye(num_agents, dtype=bool), (num_envs, num_agents, num_agents)
-        )
+        self._env_grid = np.arange(num_envs)[:, None, None]
+        self._agent_grid = np.arange(num_agents)[None, :, None]
+        self._not_self = np.broadcast_to(~np.eye(num_agents, dtype=bool),
+                                         (num_envs, num_agents, num_agents))
         self._rng = np.random.default_rng(seed)
         self._t = None  # no episode yet: step() needs a reset() first
 
@@ -194,28 +144,23 @@ class WargameEnv:
         return self.place()
 
     def place(self, xy=None, z=None, vel=None, targets=None, radars=None):
-        """Put the world into a chosen state (for lessons and tests); returns obs and info like
-        reset().
+        """Put the world into a chosen state (for lessons and tests); returns obs and info.
 
-        Each argument, when given, replaces that part of the state: xy and vel [E, N, 2], z [E, N],
-        targets [E, N, 2], radars [E, M, 2], in world units.
+        Each argument, when given, replaces that part of the state: xy and vel [E, N, 2],
+        z [E, N], targets [E, N, 2], radars [E, M, 2], in world units.
         """
         if self._t is None:
             raise RuntimeError("call reset() first: place() edits a running episode")
-        for name, value in [
-            ("xy", xy),
-            ("z", z),
-            ("vel", vel),
-            ("targets", targets),
-            ("radars", radars),
-        ]:
+        parts = dict(xy=xy, z=z, vel=vel, targets=targets, radars=radars)
+        for name, value in parts.items():
             if value is not None:
                 value = np.array(value, dtype=np.float64)
                 expected = getattr(self, name).shape
                 if value.shape != expected:
-                    raise ValueError(
-                        f"{name} must have shape {list(expected)}, got {list(value.shape)}"
-                    )
+                    raise ValueError(f"{name} must have shape {list(expected)}, "
+                                     f"got {list(value.shape)}")
+                if not np.isfinite(value).all():
+                    raise ValueError(f"{name} must be finite, got NaN or inf")
                 setattr(self, name, value)
         self.z = np.clip(self.z, self.z_min, self.z_max)
         self._build_space()
@@ -226,24 +171,21 @@ class WargameEnv:
     def step(self, actions):
         """Advance every copy by dt. actions: [num_envs, num_agents, 3] in [-1, 1] (clipped)."""
         if self._t is None or self._t >= self.max_steps:
-            raise RuntimeError(
-                "call reset() first: no episode is running (the horizon ends every episode)"
-            )
+            raise RuntimeError("call reset() first: no episode is running "
+                               "(the horizon ends every episode)")
         actions = self._check_actions(actions)
         E, N = self.num_envs, self.num_agents
-        # Thrust with velocity damping and a speed cap, in numpy; pymunk then moves bodies and
-        # resolves contacts.
+        # thrust with velocity damping and a speed cap, in numpy; pymunk then moves the bodies and
+        # resolves their contacts
         vel = self.vel * (1.0 - self.damping) + actions[..., :2] * (self.max_accel * self.dt)
         speed = np.linalg.norm(vel, axis=-1, keepdims=True)
         vel *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-12))
         self._velocity_records[: E * N] = vel.reshape(E * N, 2) * PIXELS_PER_UNIT
         self._write_buffer.set_float_buf(self._velocity_records)
-        pymunk.batch.set_space_bodies(
-            self.space, pymunk.batch.BodyFields.VELOCITY, self._write_buffer
-        )
-        self.z = np.clip(
-            self.z + actions[..., 2] * (self.climb_rate * self.dt), self.z_min, self.z_max
-        )
+        pymunk.batch.set_space_bodies(self.space, pymunk.batch.BodyFields.VELOCITY,
+                                      self._write_buffer)
+        climb = actions[..., 2] * (self.climb_rate * self.dt)
+        self.z = np.clip(self.z + climb, self.z_min, self.z_max)
         self._colliding_pairs.clear()
         for _ in range(self.substeps):
             self.space.step(self.dt / self.substeps)
@@ -261,8 +203,7 @@ class WargameEnv:
             coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
         team_reward = np.where(self._collisions > 0, -self.beta, -coverage_cost)  # Eq. (10)
         team_reward = team_reward - self.detect_penalty * info["detected"].sum(axis=-1)
-        # shared by all UAVs
-        rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)
+        rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)  # shared by all
         terminated = np.zeros(E, dtype=bool)  # a time limit is not a terminal state
         truncated = np.full(E, self._t >= self.max_steps)
         return self._observe(m), rewards, terminated, truncated, info
@@ -274,19 +215,16 @@ class WargameEnv:
         xy = rng.uniform(-margin, margin, (E, N, 2))
         for _ in range(1000):
             dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
-            # the later UAV of each close pair
-            too_close = np.triu(dist < 4 * self.uav_radius, k=1).any(axis=1)
+            too_close = np.triu(dist < 4 * self.uav_radius, k=1).any(axis=1)  # the later of a pair
             if not too_close.any():
                 return xy
             xy[too_close] = rng.uniform(-margin, margin, (int(too_close.sum()), 2))
-        raise ValueError(
-            f"cannot place {N} UAVs apart in an arena of half-side {self.arena_half:.2f}: too "
-            "crowded"
-        )
+        raise ValueError(f"cannot place {N} UAVs apart in an arena of half-side "
+                         f"{self.arena_half:.2f}: too crowded")
 
     def _build_space(self):
-        """A fresh Space each episode: no contact cache carries over, so a seed fixes the trajectory
-        bit for bit."""
+        """A fresh Space each episode: no contact cache carries over, so a seed fixes the
+        trajectory bit for bit."""
         E, N, half = self.num_envs, self.num_agents, self.arena_half * PIXELS_PER_UNIT
         self.space = space = pymunk.Space()
         self._offsets = np.zeros((E, 1, 2))
@@ -294,8 +232,7 @@ class WargameEnv:
         radius = self.uav_radius * PIXELS_PER_UNIT
         flat_xy = ((self.xy + self._offsets) * PIXELS_PER_UNIT).reshape(E * N, 2)
         for index, (x, y) in enumerate(flat_xy):
-            # no rotation: a UAV's heading does not matter here
-            body = pymunk.Body(1.0, float("inf"))
+            body = pymunk.Body(1.0, float("inf"))  # no rotation: a UAV's heading does not matter
             body.position = (float(x), float(y))
             shape = pymunk.Circle(body, radius)
             shape.collision_type, shape.elasticity, shape.friction = UAV_COLLISION_TYPE, 0.0, 0.0
@@ -308,14 +245,14 @@ class WargameEnv:
                 space.add(pymunk.Segment(space.static_body, (ax + ox, ay), (bx + ox, by), 1.0))
         space.on_collision(UAV_COLLISION_TYPE, UAV_COLLISION_TYPE, pre_solve=self._on_uav_contact)
         self._colliding_pairs = set()
-        # pymunk.batch lists the dynamic bodies in insertion order, then the static body once it has
-        # shapes.
+        # pymunk.batch lists the dynamic bodies in insertion order, then the static body once it
+        # has shapes
         self._read_buffer, self._write_buffer = pymunk.batch.Buffer(), pymunk.batch.Buffer()
         self._velocity_records = np.zeros((E * N + 1, 2))
 
     def _on_uav_contact(self, arbiter, space, data):
         """Two UAVs touch in the plane: a collision only if their altitudes are close, else they
-        pass over."""
+        pass over each other."""
         a, b = (shape.uav_index for shape in arbiter.shapes)
         z = self.z.reshape(-1)
         if abs(z[a] - z[b]) >= self.z_separation:
@@ -328,54 +265,38 @@ class WargameEnv:
         self._read_buffer.clear()
         fields = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
         pymunk.batch.get_space_bodies(self.space, fields, self._read_buffer)
-        records = np.frombuffer(self._read_buffer.float_buf(), dtype=np.float64).reshape(-1, 4)[
-            : E * N
-        ]
-        records = records.reshape(E, N, 4) / PIXELS_PER_UNIT
+        records = np.frombuffer(self._read_buffer.float_buf(), dtype=np.float64)
+        records = records.reshape(-1, 4)[: E * N].reshape(E, N, 4) / PIXELS_PER_UNIT
         self.xy = records[..., :2] - self._offsets
         self.vel = records[..., 2:].copy()
 
     # ------------------------------------------------------------------ views
     def _measure(self):
-        """Offsets and distances from every UAV to everything it may see, computed once per step."""
-        # [E, N, M, 2]
-        m = {
-            "to_target": self.targets[:, None] - self.xy[:, :, None],  # [E, N, N targets, 2]
-            "to_mate": np.concatenate(
-                [
-                    self.xy[:, None] - self.xy[:, :, None],  # [E, N, N, 3]: dx, dy, dz
-                    (self.z[:, None] - self.z[:, :, None])[..., None],
-                ],
-                axis=-1,
-            ),
-            "to_radar": self.radars[:, None] - self.xy[:, :, None],
-        }
+        """Offsets and distances from every UAV to everything it may see, computed once a step."""
+        to_mate = np.concatenate([self.xy[:, None] - self.xy[:, :, None],
+                                  (self.z[:, None] - self.z[:, :, None])[..., None]], axis=-1)
+        m = {"to_target": self.targets[:, None] - self.xy[:, :, None],  # [E, N, N targets, 2]
+             "to_mate": to_mate,  # [E, N, N, 3]: dx, dy, dz
+             "to_radar": self.radars[:, None] - self.xy[:, :, None]}  # [E, N, M, 2]
         for name in ("target", "mate", "radar"):
             offset = m[f"to_{name}"]
             m[f"{name}_dist"] = np.sqrt(offset[..., 0] ** 2 + offset[..., 1] ** 2)  # horizontal
-        height = (self.z - self.z_min) / (self.z_max - self.z_min)
-        # How far a radar sees each UAV: grows linearly with altitude (the radar horizon).
+        height = (self.z - self.z_min) / (self.z_max - self.z_min)  # [E, N]
+        # how far a radar sees each UAV grows linearly with its altitude (the radar horizon)
         radar_range = self.radar_range_low + (self.radar_range_high - self.radar_range_low) * height
-        # [E, N], [E, N, M]
-        m["height"], m["seen_by_radar"] = (
-            height,
-            m["radar_dist"] < radar_range[..., None],
-        )
+        m["height"] = height
+        m["seen_by_radar"] = m["radar_dist"] < radar_range[..., None]  # [E, N, M]
         idx = np.arange(self.num_agents)
-        # [E, N]: UAV i to target i (assigned mode)
-        m["own_target_dist"] = m["target_dist"][:, idx, idx]
+        m["own_target_dist"] = m["target_dist"][:, idx, idx]  # [E, N]: UAV i to target i
         return m
 
     def _info(self, m):
         adj = m["mate_dist"] < self.comm_range
         adj[:, self._agent_index, self._agent_index] = False  # no self-loops
-        # keep each UAV's nearest comm_neighbours links only
-        if self.comm_neighbours < self.num_agents - 1:
-            nearest = np.argsort(np.where(adj, m["mate_dist"], np.inf), axis=-1)[
-                ..., : self.comm_neighbours
-            ]
+        if self.comm_neighbours < self.num_agents - 1:  # keep each UAV's nearest links only
+            by_distance = np.argsort(np.where(adj, m["mate_dist"], np.inf), axis=-1)
             kept = np.zeros_like(adj)
-            np.put_along_axis(kept, nearest, True, axis=-1)
+            np.put_along_axis(kept, by_distance[..., : self.comm_neighbours], True, axis=-1)
             adj &= kept  # adj[e, i, j]: UAV i hears UAV j (no longer symmetric)
         if self.assigned_goals:
             at_goal = m["own_target_dist"] < self.goal_radius
@@ -383,31 +304,24 @@ class WargameEnv:
         else:
             covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
             at_goal, success = covering.any(axis=2), covering.any(axis=1).all(axis=-1)
-        return {
-            "adj": adj,
-            "pos": np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32),
-            "collisions": self._collisions.copy(),
-            "detected": m["seen_by_radar"].any(axis=-1),
-            "at_goal": at_goal,
-            "success": success,
-        }
+        return {"adj": adj,
+                "pos": np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32),
+                "collisions": self._collisions.copy(),
+                "detected": m["seen_by_radar"].any(axis=-1),
+                "at_goal": at_goal,
+                "success": success}
 
     def _observe(self, m):
         E, N = self.num_envs, self.num_agents
-        own = np.concatenate(
-            [self.xy / self.arena_half, m["height"][..., None], self.vel / self.max_speed], axis=-1
-        )
+        own = np.concatenate([self.xy / self.arena_half, m["height"][..., None],
+                              self.vel / self.max_speed], axis=-1)
         if self.assigned_goals:  # only the UAV's own target, in the first slot
-            targets = self._nearest(
-                self.targets[:, :, None] - self.xy[:, :, None],
-                m["own_target_dist"][..., None],
-                np.ones((E, N, 1), dtype=bool),
-                self.k_targets,
-            )
+            targets = self._nearest(self.targets[:, :, None] - self.xy[:, :, None],
+                                    m["own_target_dist"][..., None],
+                                    np.ones((E, N, 1), dtype=bool), self.k_targets)
         else:
-            targets = self._nearest(
-                m["to_target"], m["target_dist"], np.ones((E, N, N), dtype=bool), self.k_targets
-            )
+            targets = self._nearest(m["to_target"], m["target_dist"],
+                                    np.ones((E, N, N), dtype=bool), self.k_targets)
         mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self, self.k_mates)
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
@@ -416,34 +330,29 @@ class WargameEnv:
         return np.concatenate(parts, axis=-1).astype(np.float32)
 
     def _nearest(self, offsets, dist, valid, k):
-        """The k nearest valid entries, padded: offsets [E, N, C, D] -> [E, N, k, D + 1], last
-        column 1 if present."""
+        """The k nearest valid entries, zero-padded: offsets [E, N, C, D] -> [E, N, k, D + 1],
+        the last column 1 where an entry is present."""
         E, N, C, D = offsets.shape
         if C < k:
             offsets = np.concatenate([offsets, np.zeros((E, N, k - C, D))], axis=2)
             dist = np.concatenate([dist, np.zeros((E, N, k - C))], axis=2)
             valid = np.concatenate([valid, np.zeros((E, N, k - C), dtype=bool)], axis=2)
-        # [E, N, k]
         order = np.argsort(np.where(valid, dist, np.inf), axis=-1, kind="stable")[..., :k]
-        present = valid[self._env_grid, self._agent_grid, order][..., None]
-        return np.concatenate(
-            [offsets[self._env_grid, self._agent_grid, order] * present, present], axis=-1
-        )
+        present = valid[self._env_grid, self._agent_grid, order][..., None]  # [E, N, k, 1]
+        nearest = offsets[self._env_grid, self._agent_grid, order] * present
+        return np.concatenate([nearest, present], axis=-1)
 
     def _check_actions(self, actions):
         expected = (self.num_envs, self.num_agents, self.act_dim)
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != expected:
-            raise ValueError(
-                f"actions must have shape [num_envs, num_agents, 3] = {list(expected)}, "
-                f"got {list(actions.shape)}"
-            )
+            raise ValueError(f"actions must have shape [num_envs, num_agents, 3] = "
+                             f"{list(expected)}, got {list(actions.shape)}")
         if not np.isfinite(actions).all():
             raise ValueError(f"actions of shape {list(expected)} must be finite, got NaN or inf")
         return np.clip(actions, -1.0, 1.0)
 
-    # ------------------------------------------------------------------ helpers for baselines and
-    # pictures
+    # ------------------------------------------------------------------ the oracle and pictures
     def oracle_actions(self):
         """A scripted controller with full knowledge: [E, N, 3] float32.
 
@@ -453,7 +362,6 @@ class WargameEnv:
         low to stay under the radar horizon, and stacks UAVs that close in on
         each other at separate altitudes.
         """
-        E, N = self.num_envs, self.num_agents
         if self.assigned_goals:
             goal = self.targets
         else:
@@ -461,33 +369,26 @@ class WargameEnv:
             goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
-        # slow down within 0.4 units of the goal
-        desired_speed = np.minimum(self.max_speed, 2.5 * dist)
+        desired_speed = np.minimum(self.max_speed, 2.5 * dist)  # slows down within 0.4 of the goal
         desired_vel = offset / np.maximum(dist, 1e-9) * desired_speed
-        # Thrust that reaches desired_vel in one step, damping included.
+        # the thrust that reaches desired_vel in one step, damping included
         thrust = (desired_vel - self.vel * (1.0 - self.damping)) / (self.max_accel * self.dt)
-        # Altitude: the lowest free layer. A UAV counts the teammates of lower index that are near
-        # it.
+        # altitude: the lowest free layer, a UAV counting the teammates of lower index near it
         near = np.linalg.norm(self.xy[:, :, None] - self.xy[:, None], axis=-1) < 0.5
         layer = np.tril(near, k=-1).sum(axis=-1)
         desired_z = np.minimum(self.z_min + 1.5 * self.z_separation * layer, self.z_max)
         climb = (desired_z - self.z) / (self.climb_rate * self.dt)
-        return np.clip(np.concatenate([thrust, climb[..., None]], axis=-1), -1.0, 1.0).astype(
-            np.float32
-        )
+        actions = np.concatenate([thrust, climb[..., None]], axis=-1)
+        return np.clip(actions, -1.0, 1.0).astype(np.float32)
 
     def frame(self, env_index=0):
         """A snapshot of one copy for `render_episode`."""
         e = env_index
-        return {
-            "pos": np.concatenate([self.xy[e], self.z[e, :, None]], axis=-1),
-            "targets": self.targets[e].copy(),
-            "radars": self.radars[e].copy(),
-            "arena_half": self.arena_half,
-            "z_range": (self.z_min, self.z_max),
-            "radar_ranges": (self.radar_range_low, self.radar_range_high),
-            "goal_radius": self.goal_radius,
-        }
+        return {"pos": np.concatenate([self.xy[e], self.z[e, :, None]], axis=-1),
+                "targets": self.targets[e].copy(), "radars": self.radars[e].copy(),
+                "arena_half": self.arena_half, "z_range": (self.z_min, self.z_max),
+                "radar_ranges": (self.radar_range_low, self.radar_range_high),
+                "goal_radius": self.goal_radius}
 
 
 @functools.lru_cache(maxsize=None)
@@ -520,8 +421,7 @@ def _min_cost_matching(cost):
     return match
 
 
-# ---------------------------------------------------------------------- evaluation shared by the
-# scripts
+# ---------------------------------------------------------------------- the evaluation protocol
 def rollout(env, act_fn, seed, record_frames=False):
     """Run one episode in every copy of `env`, seeded, with act_fn(obs, info) -> actions [E, N, 3].
 
@@ -556,40 +456,28 @@ def rollout(env, act_fn, seed, record_frames=False):
         coverage_sum += (target_gap < env.goal_radius).mean(axis=-1)
         if record_frames:
             frames.append(env.frame())
-    return {
-        "team_return": returns[:, 0],
-        "return_per_agent": returns,
-        "success": ~np.isnan(steps_to_goal),
-        "steps_to_goal": steps_to_goal,
-        "collisions": collisions,
-        "detections": detections,
-        "target_gap_at_end": target_gap,
-        "speed_at_end": np.linalg.norm(env.vel, axis=-1),
-        "coverage_at_end": (target_gap < env.goal_radius).mean(axis=-1),
-        "coverage_mean": coverage_sum / env.max_steps,
-        "uncovered_gap_at_end": np.where(target_gap < env.goal_radius, np.nan, target_gap),
-        "frames": frames,
-    }
+    covered = target_gap < env.goal_radius
+    return {"team_return": returns[:, 0], "return_per_agent": returns,
+            "success": ~np.isnan(steps_to_goal), "steps_to_goal": steps_to_goal,
+            "collisions": collisions, "detections": detections,
+            "target_gap_at_end": target_gap, "speed_at_end": np.linalg.norm(env.vel, axis=-1),
+            "coverage_at_end": covered.mean(axis=-1), "coverage_mean": coverage_sum / env.max_steps,
+            "uncovered_gap_at_end": np.where(covered, np.nan, target_gap), "frames": frames}
 
 
 def summarize(result):
     """Means over episodes of a rollout, in the keys that eval.json uses."""
     reached = result["steps_to_goal"][result["success"]]
-    return {
-        "episodes": int(result["team_return"].shape[0]),
-        "return_per_agent": [float(r) for r in result["return_per_agent"].mean(axis=0)],
-        "team_return": float(result["team_return"].mean()),
-        "success_rate": float(result["success"].mean()),
-        "steps_to_goal_mean": float(reached.mean()) if reached.size else None,
-        "steps_to_goal_std": float(reached.std()) if reached.size else None,
-        "collisions": float(result["collisions"].mean()),
-        "detections": float(result["detections"].mean()),
-        "target_gap_at_end": float(result["target_gap_at_end"].mean()),
-        "speed_at_end": float(result["speed_at_end"].mean()),
-        "coverage_at_end": float(result["coverage_at_end"].mean()),
-        "coverage_mean": float(result["coverage_mean"].mean()),
-        "uncovered_gap_median": median_or_none(result["uncovered_gap_at_end"]),
-    }
+    means = {key: float(result[key].mean()) for key in (
+        "collisions", "detections", "target_gap_at_end", "speed_at_end", "coverage_at_end",
+        "coverage_mean")}
+    return {"episodes": int(result["team_return"].shape[0]),
+            "return_per_agent": [float(r) for r in result["return_per_agent"].mean(axis=0)],
+            "team_return": float(result["team_return"].mean()),
+            "success_rate": float(result["success"].mean()),
+            "steps_to_goal_mean": float(reached.mean()) if reached.size else None,
+            "steps_to_goal_std": float(reached.std()) if reached.size else None,
+            **means, "uncovered_gap_median": median_or_none(result["uncovered_gap_at_end"])}
 
 
 def median_or_none(values):
@@ -603,9 +491,8 @@ def baselines(num_agents, episodes=100, max_steps=100, seed=EVAL_SEED, **env_kwa
     """Summaries of the uniform random policy and the oracle on the fixed evaluation episodes."""
     env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps, **env_kwargs)
     rng = np.random.default_rng(seed)
-    random_result = rollout(
-        env, lambda obs, info: rng.uniform(-1, 1, (episodes, num_agents, 3)), seed
-    )
+    random_result = rollout(env, lambda obs, info: rng.uniform(-1, 1, (episodes, num_agents, 3)),
+                            seed)
     oracle_result = rollout(env, lambda obs, info: env.oracle_actions(), seed)
     return {"random": summarize(random_result), "oracle": summarize(oracle_result)}
 
@@ -616,54 +503,24 @@ def normalized_score(team_return, base):
     return (team_return - random_return) / (oracle_return - random_return)
 
 
-def evaluate(policy_factory, num_agents, episodes, max_steps, pictures=(), title=None):
-    """What every script's eval.json holds for one UAV count: noise-free episodes on EVAL_SEED
-    (never a training seed), scored against the baselines, and the decision time. policy_factory()
-    gives a fresh act_fn(obs, info), so a recurrent policy starts each rollout from a zero state.
-    pictures: paths (.png, .gif) that receive the first episode."""
+def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=False):
+    """What every script's eval.json holds for one UAV count, and copy 0's frames: noise-free
+    episodes on EVAL_SEED (never a training seed), scored against the baselines, and the decision
+    time. policy_factory() gives a fresh act_fn(obs, info), so a recurrent policy starts each
+    rollout from a zero state."""
     env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps)
-    result = rollout(env, policy_factory(), EVAL_SEED, record_frames=bool(pictures))
+    result = rollout(env, policy_factory(), EVAL_SEED, record_frames=record_frames)
     stats = {"num_agents": num_agents, **summarize(result)}
     base = baselines(num_agents, episodes=episodes, max_steps=max_steps)
     stats["normalized_score"] = float(normalized_score(stats["team_return"], base))
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
     stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps)
-    for path in pictures:
-        render_episode(result["frames"], path, title=title)
-    return stats
-
-
-def evaluate_run(run_dir, policy_factory, args, variant):
-    """A script's evaluation at args.num_agents and at each of args.eval_num_agents: eval.json, a
-    printed line each, the first episode's trajectory.png (trajectory_N6.png for 6 UAVs, ...) and,
-    with args.capture_gif, trajectory.gif at the training N."""
-    results = {}
-    for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
-        name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
-        pictures = [name + ".png"]
-        if args.capture_gif and n == args.num_agents:
-            pictures.append(name + ".gif")
-        results[n] = evaluate(
-            policy_factory,
-            n,
-            args.eval_episodes,
-            args.eval_max_steps,
-            pictures,
-            title=f"{variant}, N = {n}, episode 0",
-        )
-        print(describe(results[n]))
-    evaluation = results.pop(args.num_agents)
-    evaluation["by_num_agents"] = {str(n): r for n, r in results.items()}
-    evaluation["init_from"] = args.init_from  # the run this one trained on from: a chain to trace
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(evaluation, f, indent=2)
-    print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
-    return evaluation
+    return stats, result["frames"]
 
 
 def decision_ms(act_fn, num_agents, steps):
-    """Mean wall time of one decision for all UAVs of one env (batch of one), as the paper's Table
-    1."""
+    """Mean wall time of one decision for all UAVs of one env (a batch of one), as in the paper's
+    Table 1."""
     env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps)
     timings = []
 
@@ -677,91 +534,7 @@ def decision_ms(act_fn, num_agents, steps):
     return 1000 * float(np.mean(timings[1:]))  # the first call pays torch's warm-up
 
 
-def describe(stats):
-    """One printed line for an evaluation."""
-    steps = "never" if stats["steps_to_goal_mean"] is None else f"{stats['steps_to_goal_mean']:.1f}"
-    return (
-        f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, "
-        f"success {stats['success_rate']:.2f}, steps to goal {steps}, targets covered "
-        f"{stats['coverage_at_end']:.2f} at the end ({stats['coverage_mean']:.2f} on average), "
-        f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
-        f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
-        f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms"
-    )
-
-
-class RunLog:
-    """A training run's progress.csv (a row per batch of episodes), its progress bar, and its stop:
-    Ctrl-C and `kill` (SIGINT, SIGTERM: a scheduler's time limit too) only note themselves here, and
-    the script stops after the episode in progress (an exception raised inside pymunk's C callbacks
-    would be lost, and the run would go on)."""
-
-    def __init__(self, run_dir, variant, num_agents, total_episodes, counts=(0, 0, 0)):
-        """counts: (episodes, env steps, update rounds) done before, by the run this one resumes."""
-        self.path, self.start = os.path.join(run_dir, "progress.csv"), time.time()
-        self.start_step = counts[1]
-        self.file = open(self.path, "w", newline="")
-        self.writer = csv.writer(self.file)
-        self.writer.writerow(
-            [
-                "episode",
-                "global_step",
-                "team_return",
-                *[f"return_agent_{i}" for i in range(num_agents)],
-                "collisions",
-                "detections",
-                "success",
-                "critic_loss",
-                "actor_loss",
-                "sps",
-                "wall_time",
-            ]
-        )
-        self.bar = tqdm(
-            total=total_episodes, initial=counts[0], unit="ep", desc=variant, dynamic_ncols=True
-        )
-        self.stop_signals = []
-        self.handlers = {
-            stop: signal.signal(stop, lambda signum, _: self.stop_signals.append(signum))
-            for stop in (signal.SIGINT, signal.SIGTERM)
-        }
-
-    def row(self, episodes, global_step, returns, collisions, detections, success, losses, updates):
-        """returns [E, N], collisions, detections and success [E]: the episodes just ended."""
-        wall = time.time() - self.start
-        sps, team_return = int((global_step - self.start_step) / wall), returns[:, 0].mean()
-        self.writer.writerow(
-            [
-                episodes,
-                global_step,
-                f"{team_return:.4f}",
-                *[f"{r:.4f}" for r in returns.mean(axis=0)],
-                f"{collisions.mean():.4f}",
-                f"{detections.mean():.4f}",
-                f"{success.mean():.4f}",
-                *[f"{loss.item():.6f}" for loss in losses],
-                sps,
-                f"{wall:.2f}",
-            ]
-        )
-        self.file.flush()
-        self.bar.update(episodes - self.bar.n)
-        self.bar.set_postfix(
-            team_return=f"{team_return:.1f}",
-            success=f"{success.mean():.2f}",
-            sps=sps,
-            updates=updates,
-        )
-
-    def close(self):
-        """Close the file and the bar, and give Ctrl-C back its usual meaning."""
-        self.bar.close()
-        self.file.close()
-        for stop, handler in self.handlers.items():
-            signal.signal(stop, handler)
-
-
-# ---------------------------------------------------------------------- pictures
+# ---------------------------------------------------------------------- the episode picture
 def render_episode(frames, path, title=None):
     """A top-down picture of one episode (PNG), or an animation when `path` ends in .gif.
 
@@ -781,34 +554,24 @@ def render_episode(frames, path, title=None):
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal")
-    # the figure's title, so that the colour bar cannot cut it
-    fig.suptitle(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")
+    fig.suptitle(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")  # clear of the bar
     for x, y in first["radars"]:
         ax.add_patch(plt.Circle((x, y), r_lo, color="tab:red", alpha=0.15))
-        ax.add_patch(
-            plt.Circle((x, y), r_hi, color="tab:red", fill=False, linestyle="--", alpha=0.5)
-        )
+        ax.add_patch(plt.Circle((x, y), r_hi, color="tab:red", fill=False, linestyle="--",
+                                alpha=0.5))
         ax.plot(x, y, "^", color="tab:red", markersize=9)
     for x, y in first["targets"]:
         ax.add_patch(plt.Circle((x, y), first["goal_radius"], color="tab:green", alpha=0.3))
         ax.plot(x, y, "x", color="tab:green")
     norm = plt.Normalize(z_lo, z_hi)
-    segments = (
-        np.stack([pos[:-1, :, :2], pos[1:, :, :2]], axis=2).transpose(1, 0, 2, 3).reshape(-1, 2, 2)
-    )
+    segments = np.stack([pos[:-1, :, :2], pos[1:, :, :2]], axis=2)  # [T - 1, N, 2 ends, 2]
+    segments = segments.transpose(1, 0, 2, 3).reshape(-1, 2, 2)  # UAV by UAV
     heights = 0.5 * (pos[:-1, :, 2] + pos[1:, :, 2]).T.reshape(-1)
     lines = ax.add_collection(LineCollection(segments, cmap="viridis", norm=norm, linewidths=2))
     lines.set_array(heights)
     fig.colorbar(lines, ax=ax, label="altitude z")
-    dots = ax.scatter(
-        pos[-1, :, 0],
-        pos[-1, :, 1],
-        c=pos[-1, :, 2],
-        cmap="viridis",
-        norm=norm,
-        edgecolors="black",
-        zorder=3,
-    )
+    dots = ax.scatter(pos[-1, :, 0], pos[-1, :, 1], c=pos[-1, :, 2], cmap="viridis", norm=norm,
+                      edgecolors="black", zorder=3)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if path.endswith(".gif"):
         from matplotlib.animation import FuncAnimation, PillowWriter
@@ -820,49 +583,18 @@ def render_episode(frames, path, title=None):
             dots.set_array(pos[t, :, 2])
             return lines, dots
 
-        # at most ~50 frames keeps the GIF quick to write
-        shown = range(0, len(frames), max(1, len(frames) // 50))
-        FuncAnimation(fig, draw, frames=shown, blit=False).save(
-            path, writer=PillowWriter(fps=8), dpi=60
-        )
+        shown = range(0, len(frames), max(1, len(frames) // 50))  # ~50 frames: quick to write
+        animation = FuncAnimation(fig, draw, frames=shown, blit=False)
+        animation.save(path, writer=PillowWriter(fps=8), dpi=60)
     else:
         fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
 
 
-def plot_progress(csv_path, png_path):
-    """The learning curve of a script's progress.csv: team return and success per episode."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    episodes = np.array([float(r["episode"]) for r in rows])
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, key, label in [
-        (top, "team_return", "team return (training episode)"),
-        (bottom, "success", "success"),
-    ]:
-        values = np.array([float(r[key]) for r in rows])
-        window = max(1, len(values) // 20)
-        ax.plot(episodes, values, alpha=0.3)
-        ax.plot(episodes[window - 1 :], np.convolve(values, np.ones(window) / window, mode="valid"))
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    bottom.set_xlabel("episode")
-    top.set_title(os.path.basename(os.path.dirname(csv_path)))
-    fig.savefig(png_path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-# ---------------------------------------------------------------------- demo and benchmark
+# ---------------------------------------------------------------------- demo and speed
 def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
-    """Env steps per second (one copy stepping once is one env step), random actions, resets
+    """Env steps per second (a copy stepping once is one env step), random actions, resets
     included."""
     env = WargameEnv(num_agents=num_agents, num_envs=num_envs, seed=seed)
     actions = np.random.default_rng(seed).uniform(-1, 1, (64, num_envs, num_agents, 3))
@@ -877,36 +609,25 @@ def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
 
 
 def _print_baselines(agent_counts, episodes):
-    print(
-        f"baselines on {episodes} fixed evaluation episodes of 100 steps "
-        "(team return = sum over steps)"
-    )
-    print(
-        f"{'N':>3} {'policy':>7} {'team return':>12} {'success':>8} {'steps to goal':>14} "
-        f"{'collisions':>10}"
-    )
+    print(f"baselines on {episodes} fixed evaluation episodes of 100 steps "
+          "(team return = sum over steps)")
+    print(f"{'N':>3} {'policy':>7} {'team return':>12} {'success':>8} {'steps to goal':>14} "
+          f"{'collisions':>10}")
     for n in agent_counts:
         for name, s in baselines(n, episodes=episodes).items():
             steps = "-" if s["steps_to_goal_mean"] is None else f"{s['steps_to_goal_mean']:.1f}"
-            print(
-                f"{n:>3} {name:>7} {s['team_return']:>12.2f} {s['success_rate']:>8.2f} {steps:>14} "
-                f"{s['collisions']:>10.2f}"
-            )
+            print(f"{n:>3} {name:>7} {s['team_return']:>12.2f} {s['success_rate']:>8.2f} "
+                  f"{steps:>14} {s['collisions']:>10.2f}")
 
 
 def _main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--benchmark",
-        action="store_true",
-        help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies",
-    )
-    parser.add_argument(
-        "--episodes", type=int, default=100, help="evaluation episodes per baseline"
-    )
-    parser.add_argument(
-        "--picture", default="runs/env_demo.png", help="where to write the oracle's episode"
-    )
+    parser.add_argument("--benchmark", action="store_true",
+                        help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
+    parser.add_argument("--episodes", type=int, default=100,
+                        help="evaluation episodes per baseline")
+    parser.add_argument("--picture", default="runs/env_demo.png",
+                        help="where to write the oracle's episode")
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be positive, got {args.episodes}")
@@ -919,14 +640,11 @@ def _main():
         return
     _print_baselines((3, 6, 9), args.episodes)
     env = WargameEnv(num_agents=3, max_steps=100)
-    frames = rollout(env, lambda obs, info: env.oracle_actions(), EVAL_SEED, record_frames=True)[
-        "frames"
-    ]
-    print(f"oracle episode picture: {render_episode(frames, args.picture, title='oracle, N = 3')}")
-    print(
-        f"env speed, N = 3: {measure_speed(3, 1):.0f} env-steps/s at 1 copy, "
-        f"{measure_speed(3, 16):.0f} at 16"
-    )
+    oracle = rollout(env, lambda obs, info: env.oracle_actions(), EVAL_SEED, record_frames=True)
+    picture = render_episode(oracle["frames"], args.picture, title="oracle, N = 3")
+    print(f"oracle episode picture: {picture}")
+    print(f"env speed, N = 3: {measure_speed(3, 1):.0f} env-steps/s at 1 copy, "
+          f"{measure_speed(3, 16):.0f} at 16")
 
 
 if __name__ == "__main__":

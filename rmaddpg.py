@@ -8,7 +8,6 @@ Each network carries a GRU state p_i through the episode (Eq. 5), zero when the 
 import argparse
 import copy
 import dataclasses
-import json
 import os
 import re
 import sys
@@ -19,6 +18,7 @@ import torch
 import torch.nn as nn
 
 import env_wargame
+import training_run
 
 VARIANT = "rmaddpg"
 SIZE_AGNOSTIC = False  # whether one trained network acts for any number of UAVs (graph variants)
@@ -266,10 +266,8 @@ def load_checkpoint(path, models=None):
 if __name__ == "__main__":
     # TRY NOT TO MODIFY: seeding, run folder, device
     args = parse_args()
-    run_dir = os.path.join(args.output_dir, f"{args.exp_name}__{args.seed}__{int(time.time())}")
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "args.json"), "w") as f:
-        json.dump(dataclasses.asdict(args), f, indent=2)
+    run_dir = training_run.make_folder(args.output_dir, args.exp_name, args.seed,
+                                       dataclasses.asdict(args))
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
@@ -291,7 +289,7 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
         load_checkpoint(args.checkpoint, models)
-        env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)
+        training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
@@ -320,7 +318,7 @@ if __name__ == "__main__":
     sample_rng = np.random.default_rng(args.seed)
     (episodes_done, global_step, gradient_steps), since_update = counts, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    log = env_wargame.RunLog(run_dir, VARIANT, N, args.total_episodes, counts)  # csv, bar, Ctrl-C
+    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, counts)  # csv, bar, Ctrl-C
     while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
@@ -415,11 +413,11 @@ if __name__ == "__main__":
     torch.save(state | {k: m.state_dict() for k, m in (models | optimizers).items()},
                model_path + ".tmp")
     os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
-    env_wargame.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
+    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
     print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
           f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
     if log.stop_signals:
         print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "
               f"evaluate them with\n  python {VARIANT}.py --eval-only --checkpoint {model_path}")
         sys.exit(130)
-    env_wargame.evaluate_run(run_dir, lambda: make_policy(actor, device), args, VARIANT)
+    training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)

@@ -319,7 +319,7 @@ def stop_training(algorithm, tmp_path, stop, **popen):
 
 
 def test_ctrl_c_saves_checkpoint_csv_and_plot(tmp_path):
-    """The stop is handled by env_wargame.RunLog and a shared block: one recurrent script stands
+    """The stop is handled by training_run.RunLog and a shared block: one recurrent script stands
     for all four."""
     stop_training("graph_transformer_maddpg", tmp_path, signal.SIGINT)
 
