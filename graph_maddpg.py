@@ -7,6 +7,7 @@ et al.'s filters) over the UAVs; one set of weights serves every UAV, so it acts
 import argparse
 import copy
 import dataclasses
+import math
 import os
 import re
 import sys
@@ -27,7 +28,7 @@ SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs 
 class Args:
     # TRY NOT TO MODIFY: arguments every variant shares
     exp_name: str = VARIANT
-    """name of the experiment: its run folder is runs/<exp_name>__<seed>__<time>"""
+    """name of the experiment: its run folder is <output_dir>/<exp_name>__<seed>__<time>"""
     seed: int = 1
     """seed of the training envs, of torch and of the replay sampling"""
     torch_deterministic: bool = True
@@ -41,7 +42,7 @@ class Args:
     num_agents: int = 3
     """number of UAVs, and of targets (the paper: 3, 6 and 9)"""
     num_envs: int = 32
-    """env copies stepped together, one copy stepping once being one env step (this repo's)"""
+    """env copies stepped together; a copy's step counts as one env step (this repo's choice)"""
     max_steps: int = 25
     """training episode length (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
@@ -124,9 +125,10 @@ class Actor(nn.Module):
         self.core = GraphFilter(hidden_dim, hidden_dim, taps)
         self.head = nn.Linear(hidden_dim, act_dim)
 
-    def forward(self, obs, graph):
+    def forward(self, obs, comm_graph):
         """obs [batch, N, obs_dim], S [batch, N, N] -> actions in [-1, 1], pre-tanh values."""
-        features = torch.relu(self.core(torch.relu(self.embed(obs, graph)), graph))  # [batch, N, F]
+        hidden = torch.relu(self.embed(obs, comm_graph))
+        features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh
 
@@ -178,6 +180,26 @@ def fail(message):  # bad input ends the script with one sentence, never a trace
     sys.exit(2)
 
 
+def requirement(name, kind, value):
+    """What an Args field must hold, or None when `value` does (`not ... >=` also catches NaN)."""
+    if kind is bool:
+        return None if type(value) is bool else "true or false"
+    if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
+        plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
+        return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
+    if kind is str:
+        return None if type(value) is str else "a string"
+    if kind == tuple[int, ...]:
+        plain = type(value) is tuple and all(type(n) is int and n >= 1 for n in value)
+        return None if plain else "positive integers"
+    if kind is int and name == "seed":  # what numpy and torch both take
+        return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
+    if kind is int:
+        return None if type(value) is int and value >= 1 else "a positive integer"
+    number = type(value) in (int, float) and math.isfinite(value)
+    return None if number and value >= 0 else "a finite non-negative number"
+
+
 def parse_args(argv=None):
     """A --kebab-case flag per Args field (booleans: --flag / --no-flag), its docstring the help."""
     docs = dict(re.findall(r'\n    (\w+): .*\n    """(.*)"""', open(__file__).read()))  # name: help
@@ -197,11 +219,11 @@ def parse_args(argv=None):
     # the checkpoint's arguments are the defaults of --eval-only and --init-from: a flag typed wins
     saved = {k: v for k, v in load_checkpoint(path)["args"].items() if k in fields} if path else {}
     args = Args(**(saved | given))
-    for name, field in fields.items():
-        low = None if name == "seed" else {int: 1, float: 0}.get(field.type)
-        if low is not None and not getattr(args, name) >= low:  # `not >=` catches NaN
-            need = "a positive integer" if low else "non-negative"
-            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)}")
+    for name, field in fields.items():  # a checkpoint's values too: its file may hold anything
+        need = requirement(name, field.type, getattr(args, name))
+        if need:
+            whence = f" (the value in {path})" if name in saved and name not in given else ""
+            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)!r}{whence}")
     if saved and not SIZE_AGNOSTIC and args.num_agents != saved["num_agents"]:
         fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {VARIANT}.py acts "
              f"for that many only (graph_maddpg.py can act for any number)")
@@ -210,10 +232,9 @@ def parse_args(argv=None):
     if not args.batch_size <= args.learning_starts <= args.buffer_size:
         fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
              f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
-    if not (0 < args.tau <= 1 and args.gamma <= 1):
-        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
-    if min(args.eval_num_agents, default=1) < 1:
-        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
+    if not (0 < args.tau <= 1 and args.gamma <= 1 and 0 < args.noise_decay_fraction <= 1):
+        fail(f"--tau and --noise-decay-fraction must be in (0, 1] and --gamma in [0, 1], got "
+             f"{args.tau}, {args.noise_decay_fraction} and {args.gamma}")
     return args
 
 
@@ -226,8 +247,11 @@ def load_checkpoint(path, models=None):
         saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
     except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
         fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
+    done = saved.get("trained_for") if isinstance(saved, dict) else None  # episodes, steps, rounds
     if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
-            and "num_agents" in saved["args"] and "variant" in saved):
+            and "num_agents" in saved["args"] and "variant" in saved
+            and isinstance(done, (list, tuple)) and len(done) == 3
+            and all(type(n) is int and n >= 0 for n in done)):
         fail(f"{path} is not a checkpoint written by these scripts")
     if saved["variant"] != VARIANT:
         fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: use that script")
@@ -239,11 +263,19 @@ def load_checkpoint(path, models=None):
     return saved
 
 
+def make_run_folder(args):
+    """A new <output_dir>/<exp_name>__<seed>__<time> with args.json, once every check has passed:
+    a refused command leaves nothing behind."""
+    try:
+        return training_run.make_folder(args.output_dir, args.exp_name, args.seed,
+                                        dataclasses.asdict(args))
+    except OSError as error:
+        fail(f"--output-dir {args.output_dir} cannot hold a run folder: {error.strerror or error}")
+
+
 if __name__ == "__main__":
-    # TRY NOT TO MODIFY: seeding, run folder, device
+    # TRY NOT TO MODIFY: seeding, device, the world
     args = parse_args()
-    run_dir = training_run.make_folder(args.output_dir, args.exp_name, args.seed,
-                                       dataclasses.asdict(args))
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
@@ -265,36 +297,42 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
         load_checkpoint(args.checkpoint, models)
+        run_dir = make_run_folder(args)
         training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
-    counts = (0, 0, 0)  # episodes done, env steps, update rounds
+    done_before = (0, 0, 0)  # episodes, env steps and update rounds of the run this one goes on
     if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
         saved = load_checkpoint(args.init_from, models | optimizers)
         for optimizer, lr in [(actor_optimizer, args.actor_lr), (critic_optimizer, args.critic_lr)]:
             optimizer.param_groups[0]["lr"] = lr  # the rate of this run, not the checkpoint's
         if saved["args"]["num_agents"] == N:  # go on where that run stopped
-            counts = saved["counts"]
-        print(f"from {args.init_from}, episode {counts[0]}: the replay buffer refills first")
+            done_before = tuple(saved["trained_for"])
+        print(f"from {args.init_from}, episode {done_before[0]}: the replay buffer refills first")
 
-    # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
-    buffer = {
-        "obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
-        "actions": np.zeros((args.buffer_size, N, act_dim), dtype=np.float32),
-        "rewards": np.zeros((args.buffer_size, N), dtype=np.float32),
-        "next_obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
-        "terminated": np.zeros(args.buffer_size, dtype=np.float32),
-        "adj": np.zeros((args.buffer_size, N, N), dtype=bool),  # the comm graph moves: keep both
-        "next_adj": np.zeros((args.buffer_size, N, N), dtype=bool),
-    }
+    # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
+    transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
+                  "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "terminated": ((), np.float32),
+                  "adj": ((N, N), bool), "next_adj": ((N, N), bool)}  # the comm graph moves: both
+
+    # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
+    transition_bytes = sum(math.prod(s) * np.dtype(t).itemsize for s, t in transition.values())
+    need = args.buffer_size * transition_bytes
+    if need > training_run.memory_bytes():
+        fail(f"--buffer-size {args.buffer_size} needs {need / 2**30:,.1f} GiB of memory, more than "
+             f"this machine's {training_run.memory_bytes() / 2**30:.1f} GiB")
+    buffer = {key: np.zeros((args.buffer_size, *s), dtype=t) for key, (s, t) in transition.items()}
     buffer_pos, buffer_filled = 0, 0
+    run_dir = make_run_folder(args)  # every check has passed: from here on the run writes
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    (episodes_done, global_step, gradient_steps), since_update = counts, 0
+    (episodes_done, global_step, update_rounds), steps_since_update = done_before, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, counts)  # csv, bar, Ctrl-C
+    diverged = False  # a non-finite loss or action: the run stops and says so
+    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, done_before)
     while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
@@ -313,6 +351,8 @@ if __name__ == "__main__":
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
 
             # TRY NOT TO MODIFY: step the world and count the episode
+            if not np.isfinite(actions).all():  # the actor diverged: the row below stops the run
+                break
             next_obs, rewards, terminated, truncated, next_info = env.step(actions)
             global_step += E
             episode_return += rewards
@@ -331,33 +371,35 @@ if __name__ == "__main__":
             obs, info = next_obs, next_info
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
-            since_update = since_update + E if buffer_filled >= args.learning_starts else 0
-            while since_update >= args.update_every:
-                since_update -= args.update_every
+            if buffer_filled >= args.learning_starts:
+                steps_since_update += E
+            while steps_since_update >= args.update_every:
+                steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
-                b = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act]
-                    next_graph = normalized_adjacency(b["next_adj"], device)  # [batch, N, N]
-                    next_actions, _ = target_actor(b["next_obs"], next_graph)  # a'_j, every j
-                    next_q = target_critic(b["next_obs"], next_actions)  # [batch, N]
-                    not_done = 1.0 - b["terminated"][:, None]
-                    td_target = b["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q = critic(b["obs"], b["actions"])  # [batch, N]: Q_i(x, a_1..a_N) of each agent i
+                batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
+                with torch.no_grad():  # obs [batch, N, obs_dim], actions [batch, N, act_dim]
+                    next_graph = normalized_adjacency(batch["next_adj"], device)  # [batch, N, N]
+                    next_actions, _ = target_actor(batch["next_obs"], next_graph)  # a'_j, every j
+                    next_q = target_critic(batch["next_obs"], next_actions)  # [batch, N]
+                    not_done = 1.0 - batch["terminated"][:, None]
+                    td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
+                q = critic(batch["obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N) of each i
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                new_actions, pre_tanh = actor(b["obs"], normalized_adjacency(b["adj"], device))
-                q_new = critic.q_own_action(b["obs"], b["actions"], new_actions)  # Eq. (8)
+                comm_graph = normalized_adjacency(batch["adj"], device)  # [batch, N, N]
+                new_actions, pre_tanh = actor(batch["obs"], comm_graph)  # [batch, N, act_dim]
+                q_new = critic.q_own_action(batch["obs"], batch["actions"], new_actions)  # Eq. (8)
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
                 nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)
                 actor_optimizer.step()
-                gradient_steps += 1
+                update_rounds += 1
 
                 # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
                 with torch.no_grad():
@@ -365,21 +407,29 @@ if __name__ == "__main__":
                         for param, target_param in zip(net.parameters(), target.parameters()):
                             target_param.mul_(1.0 - args.tau).add_(args.tau * param)
 
-        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies
+        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
+        losses = (critic_loss, actor_loss)
+        if not np.isfinite(actions).all() or (update_rounds and not torch.isfinite(sum(losses))):
+            diverged = True
+            break
         episodes_done += E
         log.row(episodes_done, global_step, episode_return, episode_collisions, episode_detections,
-                episode_success, (critic_loss, actor_loss), gradient_steps)
+                episode_success, losses, update_rounds)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
     log.close()  # from here Ctrl-C stops the script as usual
+    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
+    if diverged:  # networks with NaN or inf weights are not worth a model.pt
+        fail(f"training diverged by update round {update_rounds} (a non-finite loss or action): "
+             f"no model saved, progress.csv and learning_curve.png up to episode {episodes_done} "
+             f"are in {run_dir}; smaller learning rates may hold")
     model_path = os.path.join(run_dir, "model.pt")
     state = {"variant": VARIANT, "args": dataclasses.asdict(args),
-             "counts": (episodes_done, global_step, gradient_steps)}
+             "trained_for": (episodes_done, global_step, update_rounds)}
     torch.save(state | {k: m.state_dict() for k, m in (models | optimizers).items()},
                model_path + ".tmp")
     os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
-    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
-    print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
+    print(f"{episodes_done} episodes, {global_step} env steps, {update_rounds} update rounds "
           f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
     if log.stop_signals:
         print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "

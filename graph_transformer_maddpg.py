@@ -7,6 +7,7 @@ Eq. 1-3, after Shi et al. 2020) and a GRU state p_i (Eq. 5); one set of weights 
 import argparse
 import copy
 import dataclasses
+import math
 import os
 import re
 import sys
@@ -27,7 +28,7 @@ SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs 
 class Args:
     # TRY NOT TO MODIFY: arguments every variant shares
     exp_name: str = VARIANT
-    """name of the experiment: its run folder is runs/<exp_name>__<seed>__<time>"""
+    """name of the experiment: its run folder is <output_dir>/<exp_name>__<seed>__<time>"""
     seed: int = 1
     """seed of the training envs, of torch and of the replay sampling"""
     torch_deterministic: bool = True
@@ -41,7 +42,7 @@ class Args:
     num_agents: int = 3
     """number of UAVs, and of targets (the paper: 3, 6 and 9)"""
     num_envs: int = 32
-    """env copies stepped together, one copy stepping once being one env step (this repo's)"""
+    """env copies stepped together; a copy's step counts as one env step (this repo's choice)"""
     max_steps: int = 25
     """training episode length (the paper: 25); episodes are truncated, never terminated"""
     eval_episodes: int = 100
@@ -60,7 +61,7 @@ class Args:
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 56_000
-    """training episodes over all env copies (the paper: 25,000; here 1.4M env steps, 11 CPU min)"""
+    """training episodes over all env copies (the paper: 25,000; here 1.4M env steps, 14 CPU min)"""
     buffer_size: int = 200_000
     """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 256
@@ -174,19 +175,22 @@ def normalized_adjacency(adj, device):
 
 
 class Actor(nn.Module):
-    """a_i, p_i' = mu(o_i, p_i, graph): UAV i hears the UAVs 2 hops away on the comm graph."""
+    """a_i, p_i' = mu(o_i, p_i, S): two graph layers, so UAV i hears the UAVs up to 2 hops away on
+    the comm graph with attention (one hop a layer), 2(K-1) with graph filters of K taps."""
 
-    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True, recurrent=True):
+    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
+                 carry_state=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # False: zero states
+        self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, act_dim)
 
-    def forward(self, obs, graph, h):
+    def forward(self, obs, comm_graph, h):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
-        features = torch.relu(self.core(torch.relu(self.embed(obs, graph)), graph))  # [batch, N, F]
-        features = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # Eq. (5)
+        hidden = torch.relu(self.embed(obs, comm_graph))
+        features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
+        features = self.gru(features, h if self.carry_state else torch.zeros_like(h))  # Eq. (5)
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
@@ -194,40 +198,43 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q_i(o_1..o_N, p_i, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
 
-    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True, recurrent=True):
+    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
+                 carry_state=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        self.rnn, self.recurrent = NodeGRU(hidden_dim, hidden_dim), recurrent  # False: zero states
+        self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, 1)
 
-    def forward(self, obs, actions, pos, h):
-        """Q_i(x, p_i, a_1..a_N) of every i [batch, N] and the next states h' [batch, N, hidden]."""
-        return self.q_and_state(self.graph_features(obs, actions, pos), h)
+    def forward(self, obs, actions, positions, h):
+        """Q_i(x, p_i, a_1..a_N) of every i [batch, N] and the next states h' [batch, N, hidden].
+        positions [batch, N, 3] give the edge features of the complete graph the critic builds."""
+        return self.q_and_state(self.graph_features(obs, actions, positions), h)
 
-    def q_own_action(self, obs, stored_actions, new_actions, pos, h):
+    def q_own_action(self, obs, stored_actions, new_actions, positions, h):
         """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
         `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
         call: row i of `joint` [batch, N, N, act_dim] is a graph of its own, read at node i."""
         n = obs.shape[1]
         own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
         joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
-        rows = [t.unsqueeze(1).expand(-1, n, -1, -1) for t in (obs, pos)]  # the same in every row
+        rows = [t.unsqueeze(1).expand(-1, n, -1, -1) for t in (obs, positions)]  # in every row
         features = self.graph_features(rows[0], joint, rows[1])  # [batch, row, N, hidden]
         own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i
         return self.q_and_state(own_features, h)  # the GRU and head run only where Q_i is read
 
-    def graph_features(self, obs, actions, pos):
+    def graph_features(self, obs, actions, positions):
         """The graph layers over the complete graph of nodes [o_i, a_i]: [..., N, hidden]."""
         n = obs.shape[-2]
         complete = ~torch.eye(n, dtype=torch.bool, device=obs.device)
-        graph = make_graph(complete.expand(*obs.shape[:-1], n), pos, obs.device)
+        graph = make_graph(complete.expand(*obs.shape[:-1], n), positions, obs.device)
         nodes = torch.cat([obs, actions], dim=-1)
         return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
 
     def q_and_state(self, features, h):
-        state = self.rnn(features, h if self.recurrent else torch.zeros_like(h))  # Eq. (5)
-        return self.head(features + state).squeeze(-1), state  # skip the GRU: it would saturate
+        state = self.gru(features, h if self.carry_state else torch.zeros_like(h))  # Eq. (5)
+        # a residual around the GRU: where its state saturates, the head still reads the features
+        return self.head(features + state).squeeze(-1), state
 
 
 def make_policy(actor, device):
@@ -246,6 +253,26 @@ def make_policy(actor, device):
 def fail(message):  # bad input ends the script with one sentence, never a traceback
     print(f"{VARIANT}.py: error: {message}", file=sys.stderr)
     sys.exit(2)
+
+
+def requirement(name, kind, value):
+    """What an Args field must hold, or None when `value` does (`not ... >=` also catches NaN)."""
+    if kind is bool:
+        return None if type(value) is bool else "true or false"
+    if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
+        plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
+        return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
+    if kind is str:
+        return None if type(value) is str else "a string"
+    if kind == tuple[int, ...]:
+        plain = type(value) is tuple and all(type(n) is int and n >= 1 for n in value)
+        return None if plain else "positive integers"
+    if kind is int and name == "seed":  # what numpy and torch both take
+        return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
+    if kind is int:
+        return None if type(value) is int and value >= 1 else "a positive integer"
+    number = type(value) in (int, float) and math.isfinite(value)
+    return None if number and value >= 0 else "a finite non-negative number"
 
 
 def parse_args(argv=None):
@@ -267,11 +294,11 @@ def parse_args(argv=None):
     # the checkpoint's arguments are the defaults of --eval-only and --init-from: a flag typed wins
     saved = {k: v for k, v in load_checkpoint(path)["args"].items() if k in fields} if path else {}
     args = Args(**(saved | given))
-    for name, field in fields.items():
-        low = None if name == "seed" else {int: 1, float: 0}.get(field.type)
-        if low is not None and not getattr(args, name) >= low:  # `not >=` catches NaN
-            need = "a positive integer" if low else "non-negative"
-            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)}")
+    for name, field in fields.items():  # a checkpoint's values too: its file may hold anything
+        need = requirement(name, field.type, getattr(args, name))
+        if need:
+            whence = f" (the value in {path})" if name in saved and name not in given else ""
+            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)!r}{whence}")
     if saved and not SIZE_AGNOSTIC and args.num_agents != saved["num_agents"]:
         fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {VARIANT}.py acts "
              f"for that many only (graph_maddpg.py can act for any number)")
@@ -280,10 +307,9 @@ def parse_args(argv=None):
     if not args.batch_size <= args.learning_starts <= args.buffer_size:
         fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
              f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
-    if not (0 < args.tau <= 1 and args.gamma <= 1):
-        fail(f"--tau must be in (0, 1] and --gamma in [0, 1], got {args.tau} and {args.gamma}")
-    if min(args.eval_num_agents, default=1) < 1:
-        fail(f"--eval-num-agents must be positive integers, got {list(args.eval_num_agents)}")
+    if not (0 < args.tau <= 1 and args.gamma <= 1 and 0 < args.noise_decay_fraction <= 1):
+        fail(f"--tau and --noise-decay-fraction must be in (0, 1] and --gamma in [0, 1], got "
+             f"{args.tau}, {args.noise_decay_fraction} and {args.gamma}")
     return args
 
 
@@ -296,8 +322,11 @@ def load_checkpoint(path, models=None):
         saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
     except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
         fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
+    done = saved.get("trained_for") if isinstance(saved, dict) else None  # episodes, steps, rounds
     if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
-            and "num_agents" in saved["args"] and "variant" in saved):
+            and "num_agents" in saved["args"] and "variant" in saved
+            and isinstance(done, (list, tuple)) and len(done) == 3
+            and all(type(n) is int and n >= 0 for n in done)):
         fail(f"{path} is not a checkpoint written by these scripts")
     if saved["variant"] != VARIANT:
         fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: use that script")
@@ -309,11 +338,19 @@ def load_checkpoint(path, models=None):
     return saved
 
 
+def make_run_folder(args):
+    """A new <output_dir>/<exp_name>__<seed>__<time> with args.json, once every check has passed:
+    a refused command leaves nothing behind."""
+    try:
+        return training_run.make_folder(args.output_dir, args.exp_name, args.seed,
+                                        dataclasses.asdict(args))
+    except OSError as error:
+        fail(f"--output-dir {args.output_dir} cannot hold a run folder: {error.strerror or error}")
+
+
 if __name__ == "__main__":
-    # TRY NOT TO MODIFY: seeding, run folder, device
+    # TRY NOT TO MODIFY: seeding, device, the world
     args = parse_args()
-    run_dir = training_run.make_folder(args.output_dir, args.exp_name, args.seed,
-                                       dataclasses.asdict(args))
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
@@ -324,8 +361,8 @@ if __name__ == "__main__":
 
     # ALGO LOGIC: networks, their targets and optimizers
     sizes = (obs_dim, act_dim, args.hidden_dim, args.graph_taps, args.heads)
-    actor = Actor(*sizes, args.actor_transformer, args.rnn).to(device)  # for all UAVs
-    critic = Critic(*sizes, args.critic_transformer, args.rnn).to(device)
+    actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn).to(device)
+    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
@@ -336,40 +373,46 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
         load_checkpoint(args.checkpoint, models)
+        run_dir = make_run_folder(args)
         training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
-    counts = (0, 0, 0)  # episodes done, env steps, update rounds
+    done_before = (0, 0, 0)  # episodes, env steps and update rounds of the run this one goes on
     if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
         saved = load_checkpoint(args.init_from, models | optimizers)
         for optimizer, lr in [(actor_optimizer, args.actor_lr), (critic_optimizer, args.critic_lr)]:
             optimizer.param_groups[0]["lr"] = lr  # the rate of this run, not the checkpoint's
         if saved["args"]["num_agents"] == N:  # go on where that run stopped
-            counts = saved["counts"]
-        print(f"from {args.init_from}, episode {counts[0]}: the replay buffer refills first")
+            done_before = tuple(saved["trained_for"])
+        print(f"from {args.init_from}, episode {done_before[0]}: the replay buffer refills first")
 
-    # ALGO LOGIC: the replay buffer, one preallocated array per field, written as a ring
-    buffer = {
-        "obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
-        "actions": np.zeros((args.buffer_size, N, act_dim), dtype=np.float32),
-        "rewards": np.zeros((args.buffer_size, N), dtype=np.float32),
-        "next_obs": np.zeros((args.buffer_size, N, obs_dim), dtype=np.float32),
-        "terminated": np.zeros(args.buffer_size, dtype=np.float32),
-        "adj": np.zeros((args.buffer_size, N, N), dtype=bool),  # the comm graph moves: keep both
-        "next_adj": np.zeros((args.buffer_size, N, N), dtype=bool),
-        "pos": np.zeros((args.buffer_size, N, 3), dtype=np.float32),  # for the edge features
-        "next_pos": np.zeros((args.buffer_size, N, 3), dtype=np.float32),
-        **{key: np.zeros((args.buffer_size, N, args.hidden_dim), dtype=np.float32)  # h, h'
-           for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h")},
-    }
+    # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
+    transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
+                  "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "terminated": ((), np.float32),
+                  "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
+                  "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
+                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
+                     for key in ("actor_h", "critic_h", "next_target_actor_h",
+                                 "next_target_critic_h")}}
+
+    # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
+    transition_bytes = sum(math.prod(s) * np.dtype(t).itemsize for s, t in transition.values())
+    need = args.buffer_size * transition_bytes
+    if need > training_run.memory_bytes():
+        fail(f"--buffer-size {args.buffer_size} needs {need / 2**30:,.1f} GiB of memory, more than "
+             f"this machine's {training_run.memory_bytes() / 2**30:.1f} GiB")
+    buffer = {key: np.zeros((args.buffer_size, *s), dtype=t) for key, (s, t) in transition.items()}
     buffer_pos, buffer_filled = 0, 0
+    run_dir = make_run_folder(args)  # every check has passed: from here on the run writes
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    (episodes_done, global_step, gradient_steps), since_update = counts, 0
+    (episodes_done, global_step, update_rounds), steps_since_update = done_before, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, counts)  # csv, bar, Ctrl-C
+    diverged = False  # a non-finite loss or action: the run stops and says so
+    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, done_before)
     while episodes_done < args.total_episodes and not log.stop_signals:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
@@ -384,20 +427,24 @@ if __name__ == "__main__":
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
                 obs_t = torch.as_tensor(obs, device=device)
-                graph = make_graph(info["adj"], info["pos"], device)
-                actions, _, actor_h = actor(obs_t, graph, h["actor"])  # [E, N, act_dim]
+                comm_graph = make_graph(info["adj"], info["pos"], device)
+                actions, _, actor_h = actor(obs_t, comm_graph, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            with torch.no_grad():  # the other networks step their states too, critics on actions
+            # every network carries its own state p_i, so each steps here on what the actor saw and
+            # did: the update starts from these stored states (the targets' from their next ones)
+            with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
                 pos_t = torch.as_tensor(info["pos"], device=device)
                 h_next = {"actor": actor_h}
                 _, h_next["critic"] = critic(obs_t, actions_t, pos_t, h["critic"])
-                _, _, h_next["target_actor"] = target_actor(obs_t, graph, h["target_actor"])
+                _, _, h_next["target_actor"] = target_actor(obs_t, comm_graph, h["target_actor"])
                 _, h_next["target_critic"] = target_critic(obs_t, actions_t, pos_t,
                                                            h["target_critic"])
 
             # TRY NOT TO MODIFY: step the world and count the episode
+            if not np.isfinite(actions).all():  # the actor diverged: the row below stops the run
+                break
             next_obs, rewards, terminated, truncated, next_info = env.step(actions)
             global_step += E
             episode_return += rewards
@@ -422,40 +469,45 @@ if __name__ == "__main__":
             h = h_next
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
-            since_update = since_update + E if buffer_filled >= args.learning_starts else 0
-            while since_update >= args.update_every:
-                since_update -= args.update_every
+            if buffer_filled >= args.learning_starts:
+                steps_since_update += E
+            while steps_since_update >= args.update_every:
+                steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
-                b = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                with torch.no_grad():  # b["obs"] [batch, N, obs_dim], b["actions"] [batch, N, act]
-                    next_graph = make_graph(b["next_adj"], b["next_pos"], device)  # [batch, N, N]
-                    next_actions, _, _ = target_actor(b["next_obs"], next_graph,
-                                                      b["next_target_actor_h"])  # a'_j, every j
-                    next_q, _ = target_critic(b["next_obs"], next_actions, b["next_pos"],
-                                              b["next_target_critic_h"])  # [batch, N]
-                    not_done = 1.0 - b["terminated"][:, None]
-                    td_target = b["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q, _ = critic(b["obs"], b["actions"], b["pos"], b["critic_h"])  # [batch, N]
+                batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
+                # each network unrolls one step from the state stored with the transition: no
+                # gradient flows through time, and the stored states are as old as the transition
+                with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
+                    next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
+                    next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
+                                                      batch["next_target_actor_h"])  # a'_j, all j
+                    next_q, _ = target_critic(batch["next_obs"], next_actions, batch["next_pos"],
+                                              batch["next_target_critic_h"])  # [batch, N]
+                    not_done = 1.0 - batch["terminated"][:, None]
+                    td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
+                q, _ = critic(batch["obs"], batch["actions"], batch["pos"],
+                              batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N) of each i
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                graph = make_graph(b["adj"], b["pos"], device)
-                new_actions, pre_tanh, _ = actor(b["obs"], graph, b["actor_h"])  # [batch, N, act]
+                comm_graph = make_graph(batch["adj"], batch["pos"], device)
+                new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph,
+                                                 batch["actor_h"])  # [batch, N, act_dim]
                 if args.centralised_gradient:  # every a_j from the current actor: one critic call
-                    q_new, _ = critic(b["obs"], new_actions, b["pos"], b["critic_h"])
+                    q_new, _ = critic(batch["obs"], new_actions, batch["pos"], batch["critic_h"])
                 else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
-                    q_new, _ = critic.q_own_action(b["obs"], b["actions"], new_actions, b["pos"],
-                                                   b["critic_h"])
+                    q_new, _ = critic.q_own_action(batch["obs"], batch["actions"], new_actions,
+                                                   batch["pos"], batch["critic_h"])
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
                 nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)
                 actor_optimizer.step()
-                gradient_steps += 1
+                update_rounds += 1
 
                 # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
                 with torch.no_grad():
@@ -463,21 +515,29 @@ if __name__ == "__main__":
                         for param, target_param in zip(net.parameters(), target.parameters()):
                             target_param.mul_(1.0 - args.tau).add_(args.tau * param)
 
-        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies
+        # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
+        losses = (critic_loss, actor_loss)
+        if not np.isfinite(actions).all() or (update_rounds and not torch.isfinite(sum(losses))):
+            diverged = True
+            break
         episodes_done += E
         log.row(episodes_done, global_step, episode_return, episode_collisions, episode_detections,
-                episode_success, (critic_loss, actor_loss), gradient_steps)
+                episode_success, losses, update_rounds)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
     log.close()  # from here Ctrl-C stops the script as usual
+    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
+    if diverged:  # networks with NaN or inf weights are not worth a model.pt
+        fail(f"training diverged by update round {update_rounds} (a non-finite loss or action): "
+             f"no model saved, progress.csv and learning_curve.png up to episode {episodes_done} "
+             f"are in {run_dir}; smaller learning rates may hold")
     model_path = os.path.join(run_dir, "model.pt")
     state = {"variant": VARIANT, "args": dataclasses.asdict(args),
-             "counts": (episodes_done, global_step, gradient_steps)}
+             "trained_for": (episodes_done, global_step, update_rounds)}
     torch.save(state | {k: m.state_dict() for k, m in (models | optimizers).items()},
                model_path + ".tmp")
     os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
-    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
-    print(f"{episodes_done} episodes, {global_step} env steps, {gradient_steps} update rounds "
+    print(f"{episodes_done} episodes, {global_step} env steps, {update_rounds} update rounds "
           f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
     if log.stop_signals:
         print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "

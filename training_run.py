@@ -57,9 +57,13 @@ class RunLog:
         self.writer.writerow(PROGRESS_COLUMNS[:3] + returns + PROGRESS_COLUMNS[3:])
         self.bar = tqdm(total=total_episodes, initial=done_before[0], unit="ep", desc=variant,
                         dynamic_ncols=True)
-        self.stop_signals = []
-        self.handlers = {stop: signal.signal(stop, lambda signum, _: self.stop_signals.append(signum))
-                         for stop in (signal.SIGINT, signal.SIGTERM)}
+        self.stop_signals = []  # the signals received, in order
+
+        def note(signum, frame):
+            self.stop_signals.append(signum)
+
+        stops = (signal.SIGINT, signal.SIGTERM)
+        self.handlers = {stop: signal.signal(stop, note) for stop in stops}
 
     def row(self, episodes, global_step, returns, collisions, detections, success, losses,
             update_rounds):
@@ -143,3 +147,11 @@ def describe(stats):
             f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
             f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
             f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms")
+
+
+def memory_bytes():
+    """This machine's physical memory, infinite where the system does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # Windows has no sysconf
+        return float("inf")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run_dir, read_json, run_in_process
+from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
 from env_wargame import WargameEnv
 
 # definitions only
@@ -100,11 +100,12 @@ def test_actor_gradient_of_q_i_comes_only_through_a_i():
 
 
 def test_trains_directly_on_six_uavs(tmp_path):
+    """The same network trains on 6 UAVs: the buffer holds 6-node graphs, update rounds ran with
+    finite losses, and the evaluation is on 6."""
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert (
-            run_in_process(
-                "graph_maddpg", *TINY, "--num-agents", "6", "--output-dir", str(tmp_path)
-            )
-            == 0
-        )
+        run = run_for_globals("graph_maddpg", *TINY, "--num-agents", "6",
+                              "--output-dir", str(tmp_path))
+    assert run["buffer"]["adj"].shape[1:] == (6, 6) and run["buffer"]["adj"][: 16 * 25].any()
+    assert run["update_rounds"] > 0
+    assert all(torch.isfinite(loss) for loss in (run["critic_loss"], run["actor_loss"]))
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["num_agents"] == 6

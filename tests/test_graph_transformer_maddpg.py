@@ -125,8 +125,8 @@ def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
     critic = gt["Critic"](*SIZES)
     # gates z -> 0 and candidate n -> 1: the next state is 1 whatever the input
     with torch.no_grad():
-        critic.rnn.bias_ih[HIDDEN : 2 * HIDDEN] = -50.0
-        critic.rnn.bias_ih[2 * HIDDEN :] = 50.0
+        critic.gru.bias_ih[HIDDEN : 2 * HIDDEN] = -50.0
+        critic.gru.bias_ih[2 * HIDDEN :] = 50.0
     obs, _, pos = random_world(4, 3)
     actions = torch.rand(4, 3, ACT, requires_grad=True)
     q, state = critic(obs, actions, torch.as_tensor(pos), torch.zeros(4, 3, HIDDEN))
@@ -151,14 +151,14 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
 
 
 @pytest.mark.parametrize(
-    "flag, filter_in, recurrent",
+    "flag, filter_in, carry_state",
     [
         ("--no-actor-transformer", "actor", True),
         ("--no-critic-transformer", "critic", True),
         ("--no-rnn", None, False),
     ],
 )
-def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, recurrent, tmp_path):
+def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry_state, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         run = run_for_globals(
             "graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)
@@ -167,6 +167,6 @@ def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, recur
         # the run's own classes
         layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]
         assert isinstance(run[name].embed, layer) and isinstance(run[name].core, layer), name
-        assert run[name].recurrent == recurrent, name
-    assert run["gradient_steps"] > 0
+        assert run[name].carry_state == carry_state, name
+    assert run["update_rounds"] > 0
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4

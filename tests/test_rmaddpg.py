@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, run_for_globals, run_in_process
+from conftest import ROOT, TINY, run_for_globals
 from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
@@ -95,10 +95,23 @@ def test_no_rnn_ablation_ignores_the_state(network):
     )
 
 
-@pytest.mark.parametrize("flag", ["--no-actor-rnn", "--no-critic-rnn"])
-def test_ablation_flags_train(flag, tmp_path):
+@pytest.mark.parametrize("flag, ablated", [("--no-actor-rnn", "actor"),
+                                           ("--no-critic-rnn", "critic")])
+def test_ablation_flags_zero_the_state_of_the_network_they_name(flag, ablated, tmp_path):
+    """The trained networks of an ablation run: the one the flag names (and its target) ignores
+    the state it is given, the other still reads its own."""
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert run_in_process("rmaddpg", *TINY, flag, "--output-dir", str(tmp_path)) == 0
+        run = run_for_globals("rmaddpg", *TINY, flag, "--output-dir", str(tmp_path))
+    assert run["update_rounds"] > 0
+    obs, actions, width = torch.randn(4, N, OBS), torch.rand(4, N, ACT), run["args"].hidden_dim
+    for name in ("actor", "critic", "target_actor", "target_critic"):
+        network = run[name]
+        inputs = (obs,) if name.endswith("actor") else (obs, actions)
+        with torch.no_grad():
+            zero = network(*inputs, torch.zeros(4, N, width))[0]
+            other = network(*inputs, torch.randn(4, N, width))[0]
+        assert network.core.carry_state == (name.removeprefix("target_") != ablated), name
+        assert torch.equal(zero, other) == (name.removeprefix("target_") == ablated), name
 
 
 def test_gru_cell_matches_torch_gru_cell():

@@ -46,7 +46,7 @@ def read_progress(run_dir):
         return list(csv.DictReader(f))
 
 
-def test_smoke_run_in_a_subprocess_makes_gradient_steps(algorithm, tmp_path):
+def test_smoke_run_in_a_subprocess_makes_update_rounds(algorithm, tmp_path):
     done = run_subprocess(algorithm, *TINY, "--output-dir", str(tmp_path), timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     run_dir = only_run_dir(tmp_path)
@@ -160,7 +160,8 @@ def test_zero_shot_evaluation_round_trip(script, trained_run, tmp_path):
 
 
 def fake_checkpoint(path, variant, num_agents=3):
-    torch.save({"variant": variant, "args": {"num_agents": num_agents}}, path)
+    torch.save({"variant": variant, "args": {"num_agents": num_agents}, "trained_for": (0, 0, 0)},
+               path)
     return str(path)
 
 
@@ -172,7 +173,7 @@ def fake_checkpoint(path, variant, num_agents=3):
         (["--batch-size", "4096", "--buffer-size", "1000"], "must be in that order"),
         (["--learning-starts", "10", "--batch-size", "64"], "must be in that order"),
         (["--learning-starts", "5000", "--buffer-size", "4000"], "must be in that order"),
-        (["--tau", "0"], "--tau must be in (0, 1]"),
+        (["--tau", "0"], "--tau and --noise-decay-fraction must be in (0, 1]"),
         (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
         (["--num-envs", "many"], "invalid int value: 'many'"),
         (["--eval-only"], "--eval-only needs --checkpoint PATH"),
@@ -236,8 +237,9 @@ def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(
 
 
 def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_path, capsys):
-    """Its optimizers, counts and noise schedule go on where the checkpoint stopped (after Ctrl-C
-    or a cluster's SIGTERM); its arguments are the defaults, and only the replay buffer refills."""
+    """Its optimizers, episode, step and round counts and noise schedule go on where the checkpoint
+    stopped (after Ctrl-C or a cluster's SIGTERM); its arguments are the defaults, and only the
+    replay buffer refills."""
     first = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
     flags = ["--init-from", os.path.join(trained_run(algorithm), "model.pt"), "--total-episodes"]
     assert run_in_process(algorithm, *flags, "64", "--output-dir", str(tmp_path)) == 0
@@ -245,8 +247,8 @@ def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_pa
     run_dir = only_run_dir(tmp_path)
     assert [int(row["episode"]) for row in read_progress(run_dir)] == [48, 64]
     resumed = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
-    episodes, steps, rounds = resumed["counts"]
-    assert (episodes, steps) == (64, 1600) and rounds > first["counts"][2] > 0
+    episodes, steps, rounds = resumed["trained_for"]
+    assert (episodes, steps) == (64, 1600) and rounds > first["trained_for"][2] > 0
     adam_steps = [state["step"] for state in resumed["actor_optimizer"]["state"].values()]
     assert all(step == rounds for step in adam_steps)  # Adam's moments went on too
     assert read_json(os.path.join(run_dir, "args.json"))["buffer_size"] == 2000  # TINY's, kept
@@ -273,7 +275,7 @@ def test_init_from_another_n_starts_from_the_networks(script, trained_run, tmp_p
     run_dir = only_run_dir(tmp_path)
     before = torch.load(origin, weights_only=True)
     after = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
-    assert tuple(after["counts"]) == (16, 400, 0)  # 16 episodes of 25 steps, no update round
+    assert tuple(after["trained_for"]) == (16, 400, 0)  # 16 episodes of 25 steps, no update round
     for name, tensor in before["actor"].items():
         assert torch.equal(tensor, after["actor"][name]), name
     assert after["actor_optimizer"]["param_groups"][0]["lr"] == 5e-4  # the rate typed wins
