@@ -151,17 +151,18 @@ class WargameEnv:
         """
         if self._t is None:
             raise RuntimeError("call reset() first: place() edits a running episode")
-        parts = dict(xy=xy, z=z, vel=vel, targets=targets, radars=radars)
-        for name, value in parts.items():
-            if value is not None:
-                value = np.array(value, dtype=np.float64)
-                expected = getattr(self, name).shape
-                if value.shape != expected:
-                    raise ValueError(f"{name} must have shape {list(expected)}, "
-                                     f"got {list(value.shape)}")
-                if not np.isfinite(value).all():
-                    raise ValueError(f"{name} must be finite, got NaN or inf")
-                setattr(self, name, value)
+        given = {name: np.array(value, dtype=np.float64) for name, value in
+                 dict(xy=xy, z=z, vel=vel, targets=targets, radars=radars).items()
+                 if value is not None}
+        for name, value in given.items():  # all checked before any is set
+            expected = getattr(self, name).shape
+            if value.shape != expected:
+                raise ValueError(f"{name} must have shape {list(expected)}, "
+                                 f"got {list(value.shape)}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"{name} must be finite, got NaN or inf")
+        for name, value in given.items():
+            setattr(self, name, value)
         self.z = np.clip(self.z, self.z_min, self.z_max)
         self._build_space()
         self._collisions = np.zeros(self.num_envs, dtype=np.int64)

@@ -97,20 +97,20 @@ def plot_progress(csv_path, png_path):
 
     with open(csv_path) as f:
         rows = list(csv.DictReader(f))
-    if not rows:
-        return
     episodes = np.array([float(r["episode"]) for r in rows])
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for ax, key, label in [(top, "team_return", "team return (training episode)"),
                            (bottom, "success", "success")]:
         values = np.array([float(r[key]) for r in rows])
         window = max(1, len(values) // 20)
-        ax.plot(episodes, values, alpha=0.3)
-        ax.plot(episodes[window - 1:], np.convolve(values, np.ones(window) / window, mode="valid"))
+        if rows:  # a run stopped in its first episodes has an empty curve, and says so
+            ax.plot(episodes, values, alpha=0.3)
+            ax.plot(episodes[window - 1:], np.convolve(values, np.ones(window) / window, "valid"))
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     bottom.set_xlabel("episode")
-    top.set_title(os.path.basename(os.path.dirname(csv_path)))
+    title = os.path.basename(os.path.dirname(csv_path))
+    top.set_title(title if rows else f"{title}: no episode finished")
     fig.savefig(png_path, dpi=100, bbox_inches="tight")
     plt.close(fig)
 

@@ -20,18 +20,15 @@ ALGORITHMS = [
 TINY = (
     "--no-capture-gif --total-episodes 32 --num-envs 16 --learning-starts 256"
     " --batch-size 64 --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20"
-).split() + [
-    "--eval-num-agents"
-]  # no zero-shot evaluation: the tests that want one ask for it
+).split() + ["--eval-num-agents"]  # no zero-shot evaluation: the tests that want one ask for it
 """a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one
 round per 50"""
 
 
 def changed_lines(a, b):
     """What `diff a.py b.py | grep -c '^[<>]'` prints: removed plus added lines."""
-    out = subprocess.run(
-        ["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")], capture_output=True, text=True
-    )
+    out = subprocess.run(["diff", str(ROOT / f"{a}.py"), str(ROOT / f"{b}.py")],
+                         capture_output=True, text=True)
     return sum(line.startswith(("<", ">")) for line in out.stdout.splitlines())
 
 
@@ -57,13 +54,8 @@ def run_for_globals(script, *flags):
 
 
 def run_subprocess(script, *flags, **kwargs):
-    return subprocess.run(
-        [sys.executable, str(ROOT / f"{script}.py"), *flags],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        **kwargs,
-    )
+    return subprocess.run([sys.executable, str(ROOT / f"{script}.py"), *flags], cwd=ROOT,
+                          capture_output=True, text=True, **kwargs)
 
 
 def only_run_dir(output_dir):

@@ -14,33 +14,34 @@ import sys
 
 import pytest
 
+import benchmark
+from benchmarking import claims, cost, report, rows, sweep
 from conftest import ROOT
 
-benchmark = runpy.run_path(str(ROOT / "benchmark.py"), run_name="benchmark_module")
 ROWS = ["MADDPG", "GT on critic and actor"]
 
 
-def sweep(out, *flags, variants=ROWS):
+def run_sweep(out, *flags, variants=ROWS):
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(io.StringIO()):
         argv = ["--quick", "--seeds", "1", "--workers", "2", "--output-dir", str(out)]
-        code = benchmark["main"]([*argv, "--variants", *variants, *flags])
+        code = benchmark.main([*argv, "--variants", *variants, *flags])
     return code, stdout.getvalue()
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("benchmark")
-    return out, *sweep(out, "--results", str(out / "RESULTS.md"))
+    return out, *run_sweep(out, "--results", str(out / "RESULTS.md"))
 
 
 def test_quick_sweep_writes_runs_curves_and_table(quick):
     out, code, printed = quick
     assert code == 0
     for variant in ROWS:
-        folder = out / "runs" / f"{benchmark['slug'](variant)}__n3__s1"
-        assert benchmark["finished"](str(folder)) and not (folder / benchmark["RUNNING"]).exists()
-    for name in benchmark["FIGURES"]:
+        folder = out / "runs" / f"{rows.slug(variant)}__n3__s1"
+        assert rows.finished(str(folder)) and not (folder / sweep.RUNNING).exists()
+    for name in report.FIGURES:
         assert (out / name).is_file()
     table = (out / "table.md").read_text()
     assert all(f"| {row} |" in table for row in [*ROWS, "oracle", "random"])
@@ -50,7 +51,7 @@ def test_quick_sweep_writes_runs_curves_and_table(quick):
 def test_a_second_sweep_skips_finished_runs(quick):
     out, _, _ = quick
     before = sorted(os.listdir(out / "runs" / "maddpg__n3__s1"))
-    code, printed = sweep(out)
+    code, printed = run_sweep(out)
     assert code == 0 and "2 finished before, 0 to run" in printed
     assert sorted(os.listdir(out / "runs" / "maddpg__n3__s1")) == before
     # nor are they handed to GNU parallel or a Slurm array again
@@ -58,7 +59,7 @@ def test_a_second_sweep_skips_finished_runs(quick):
         stdout, stderr = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
             argv = ["--quick", "--seeds", "1", "--output-dir", str(out), "--variants", *ROWS]
-            assert benchmark["main"]([*argv, flag]) == 0
+            assert benchmark.main([*argv, flag]) == 0
         assert stdout.getvalue() == "" and "2 runs finished before" in stderr.getvalue()
 
 
@@ -66,10 +67,10 @@ def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
     folder = tmp_path / "runs" / "maddpg__n3__s1"
     folder.mkdir(parents=True)
     # this test's process: alive
-    (folder / benchmark["RUNNING"]).write_text(f"{platform.node()} {os.getpid()}\n")
-    code, printed = sweep(tmp_path, variants=["MADDPG"])
+    (folder / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    code, printed = run_sweep(tmp_path, variants=["MADDPG"])
     assert code == 0 and "0 finished before, 1 running in another sweep, 0 to run" in printed
-    assert sorted(os.listdir(folder)) == [benchmark["RUNNING"]]
+    assert sorted(os.listdir(folder)) == [sweep.RUNNING]
 
 
 def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resumes(
@@ -79,8 +80,8 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
     counts the recorded runs as finished and reports them as the machine that ran them did."""
     out, _, printed_there = quick
     (tmp_path / "results").mkdir()
-    shutil.copy(out / "results" / benchmark["RECORDS"], tmp_path / "results")
-    code, printed = sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"))
+    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    code, printed = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"))
     assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
     rows = [f"| {row} |" for row in ROWS]
     assert [l for l in printed.splitlines() if l.startswith(tuple(rows))] == [
@@ -89,32 +90,24 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
     assert not list((tmp_path / "runs").rglob("model.pt"))  # the records hold no networks
     # so the curriculum cannot start from a recorded 3-UAV run: said, not failed
     row = "GT on critic and actor"
-    code, printed = sweep(
-        tmp_path,
-        "--num-agents",
-        "3",
-        "6",
-        "--results",
-        str(tmp_path / "RESULTS.md"),
-        variants=[row],
-    )
+    code, printed = run_sweep(tmp_path, "--num-agents", "3", "6", "--results",
+                              str(tmp_path / "RESULTS.md"), variants=[row])
     assert code == 0 and f"not run: {row}, N = 6, seed 1: its 3-UAV run did not finish" in printed
 
 
 def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
-    gone = subprocess.run(
-        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
-    )
-    (tmp_path / benchmark["RUNNING"]).write_text(f"{platform.node()} {gone.stdout.strip()}\n")
-    assert not benchmark["running_elsewhere"](str(tmp_path))
-    (tmp_path / benchmark["RUNNING"]).write_text(f"another-machine {gone.stdout.strip()}\n")
-    assert benchmark["running_elsewhere"](str(tmp_path))  # its PID cannot be checked from here
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True)
+    (tmp_path / sweep.RUNNING).write_text(f"{platform.node()} {gone.stdout.strip()}\n")
+    assert not sweep.running_elsewhere(str(tmp_path))
+    (tmp_path / sweep.RUNNING).write_text(f"another-machine {gone.stdout.strip()}\n")
+    assert sweep.running_elsewhere(str(tmp_path))  # its PID cannot be checked from here
 
 
 def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(quick, tmp_path):
     out, _, _ = quick
     shutil.copytree(out / "runs" / "maddpg__n3__s1", tmp_path / "runs" / "maddpg__n3__s1")
-    folder = benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
+    folder = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
     evaluation = os.path.join(folder, "eval.json")
     with open(evaluation) as f:
         fresh = json.load(f)
@@ -123,7 +116,8 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
         json.dump({k: v for k, v in fresh.items() if k != "target_gap_at_end"}, f)
     os.utime(evaluation, (1e9, 1e9))
     before = sorted(os.listdir(folder))
-    code, _ = sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])  # RMADDPG never ran
+    # RMADDPG never ran
+    code, _ = run_sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])
     with open(evaluation) as f:
         again = json.load(f)
     assert code == 0 and again["target_gap_at_end"] == fresh["target_gap_at_end"]
@@ -135,13 +129,13 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
 
 
 def test_printed_commands_run(tmp_path):
-    code, printed = sweep(tmp_path, "--print-commands", variants=["Graph"])
+    code, printed = run_sweep(tmp_path, "--print-commands", variants=["Graph"])
     lines = printed.strip().splitlines()
     assert code == 0 and len(lines) == 1 and not (tmp_path / "runs").exists()
     argv = shlex.split(lines[0])
     assert argv[:2] == ["python", "graph_maddpg.py"] and "--eval-num-agents" in argv
     done = subprocess.run([sys.executable, *argv[1:]], cwd=ROOT, capture_output=True)
-    assert done.returncode == 0 and benchmark["finished"](str(tmp_path / "runs" / "graph__n3__s1"))
+    assert done.returncode == 0 and rows.finished(str(tmp_path / "runs" / "graph__n3__s1"))
 
 
 def value_of(argv, flag):
@@ -150,17 +144,8 @@ def value_of(argv, flag):
 
 
 def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes(tmp_path):
-    code, printed = sweep(
-        tmp_path,
-        "--print-commands",
-        "--num-agents",
-        "9",
-        "3",
-        "--seeds",
-        "1",
-        "2",
-        variants=["MADDPG"],
-    )
+    code, printed = run_sweep(tmp_path, "--print-commands", "--num-agents", "9", "3", "--seeds",
+                              "1", "2", variants=["MADDPG"])
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
     assert code == 0 and [value_of(argv, "--num-agents") for argv in runs] == ["3", "3", "9", "9"]
     script_default = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg")["Args"]()
@@ -170,20 +155,8 @@ def test_runs_on_3_uavs_come_first_and_runs_on_more_get_3_over_n_of_the_episodes
 
 
 def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
-    code, printed = sweep(
-        tmp_path,
-        "--print-commands",
-        "--num-agents",
-        "3",
-        "6",
-        "--seeds",
-        "1",
-        "2",
-        "3",
-        "--seeds-at-scale",
-        "1",
-        variants=["MADDPG"],
-    )
+    code, printed = run_sweep(tmp_path, "--print-commands", "--num-agents", "3", "6", "--seeds",
+                              "1", "2", "3", "--seeds-at-scale", "1", variants=["MADDPG"])
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
     assert code == 0
     assert [(value_of(argv, "--num-agents"), value_of(argv, "--seed")) for argv in runs] == [
@@ -202,17 +175,17 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     stdout, stderr = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
         argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", row]
-        assert benchmark["main"]([*argv, *counts, "--print-commands"]) == 0
+        assert benchmark.main([*argv, *counts, "--print-commands"]) == 0
     printed = [shlex.split(line) for line in stdout.getvalue().splitlines()]
     assert [value_of(argv, "--num-agents") for argv in printed] == ["3"]  # 6 and 9: one run
     assert "1 runs start from 3-UAV runs that have not finished" in stderr.getvalue()
-    three, six = (tmp_path / "runs" / f"{benchmark['slug'](row)}__n{n}__s1" for n in (3, 6))
+    three, six = (tmp_path / "runs" / f"{rows.slug(row)}__n{n}__s1" for n in (3, 6))
     shutil.copytree(out / "runs" / three.name, three)
-    code, printed = sweep(tmp_path, *counts, variants=[row])
+    code, printed = run_sweep(tmp_path, *counts, variants=[row])
     assert code == 0 and "2 runs: 1 finished before, 1 to run" in printed
-    with open(os.path.join(benchmark["finished"](str(six)), "args.json")) as f:
+    with open(os.path.join(rows.finished(str(six)), "args.json")) as f:
         trained = json.load(f)
-    assert trained["init_from"] == os.path.join(benchmark["finished"](str(three)), "model.pt")
+    assert trained["init_from"] == os.path.join(rows.finished(str(three)), "model.pt")
     assert trained["num_agents"] == 6 and trained["noise_start"] == 0.05
     assert trained["eval_num_agents"] == [3, 9]
     line = next(line for line in printed.splitlines() if line.startswith(f"| {row} |"))
@@ -220,22 +193,58 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     assert "(3 → 6 UAVs); " in at_nine and at_nine.endswith("zero-shot")
 
 
-def test_bad_counts_end_in_one_sentence(tmp_path, capsys):
+@pytest.mark.parametrize("flags, message", [
+    ("--seeds-at-scale 0", "--seeds-at-scale: must be a positive integer, got '0'"),
+    ("--num-agents 0", "--num-agents: must be a positive integer, got '0'"),
+    ("--variants Bogus", "--variants: invalid choice: 'Bogus'"),
+    ("--seeds -1", "--seeds: must be an integer in [0, 2**32), got '-1'"),
+    ("--seeds 4294967296", "--seeds: must be an integer in [0, 2**32), got '4294967296'"),
+    ("--workers 0", "--workers: must be a positive integer, got '0'"),
+    ("--report-only", "--report-only reports the runs in --output-dir {out}, which does not exist"),
+    ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file is a file, not a folder for the runs"),
+])
+def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
+    (tmp_path / "a-file").write_text("not a folder")
+    out = tmp_path / "out"
+    fill = {"{tmp}": str(tmp_path), "{out}": str(out)}
+    for key, value in fill.items():
+        flags, message = flags.replace(key, value), message.replace(key, value)
+    if "--output-dir" not in flags:
+        flags += f" --output-dir {out}"
     with pytest.raises(SystemExit) as stop:
-        benchmark["main"](["--seeds-at-scale", "0", "--output-dir", str(tmp_path)])
-    assert (
-        stop.value.code == 2
-        and "--seeds-at-scale: must be a positive integer, got '0'" in capsys.readouterr().err
-    )
-    assert not (tmp_path / "runs").exists()
+        benchmark.main(flags.split())
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(os.listdir(tmp_path)) == ["a-file"]  # nothing made, nothing run
+
+
+def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
+    """One bad line of results/runs.json (a merge gone wrong, a truncated copy): the sweep says
+    which line, counts that run as not recorded, runs it, and writes the records whole again."""
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    lines = (out / "results" / sweep.RECORDS).read_text().splitlines()
+    number = next(i for i, line in enumerate(lines, 1) if line.startswith('"maddpg__n3__s1"'))
+    lines[number - 1] = lines[number - 1][:200]  # cut short
+    (tmp_path / "results" / sweep.RECORDS).write_text("\n".join(lines) + "\n")
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        argv = ["--quick", "--seeds", "1", "--workers", "2", "--output-dir", str(tmp_path),
+                "--variants", *ROWS, "--results", str(tmp_path / "RESULTS.md")]
+        assert benchmark.main(argv) == 0
+    assert f"{sweep.RECORDS}, line {number}: not a record" in stderr.getvalue()
+    assert "2 runs: 1 finished before, 1 to run" in stdout.getvalue()
+    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    with open(tmp_path / "results" / sweep.RECORDS) as f:
+        assert sorted(json.load(f)) == ["gt_on_critic_and_actor__n3__s1", "maddpg__n3__s1"]
 
 
 def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
-    monkeypatch.setitem(benchmark["VARIANTS"], "Broken", ("maddpg", ["--no-such-flag"]))
-    code, printed = sweep(tmp_path, variants=["Broken", "MADDPG"])
+    monkeypatch.setitem(rows.VARIANTS, "Broken", ("maddpg", ["--no-such-flag"]))
+    code, printed = run_sweep(tmp_path, variants=["Broken", "MADDPG"])
     assert code == 1
     assert "failed: Broken, N = 3, seed 1: exit code 2" in printed
-    assert benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
+    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
     assert (
         "unrecognized arguments: --no-such-flag"
         in (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
@@ -244,14 +253,14 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
 
 def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     out, _, _ = quick
-    report = (out / "RESULTS.md").read_text()
-    assert "from 2 of 2 planned runs" in report and "torch 2.13.0" in report
-    assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in report  # the paper's own row
-    short = report.partition("In short")[2].partition("\n\n## ")[0]
+    text = (out / "RESULTS.md").read_text()
+    assert "from 2 of 2 planned runs" in text and "torch 2.13.0" in text
+    assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in text  # the paper's own row
+    short = text.partition("In short")[2].partition("\n\n## ")[0]
     assert short.count("\n| MADDPG | 1 | ") == 1 and "\n| GT on critic and actor | 1 | " in short
     claim = next(
         line
-        for line in report.splitlines()
+        for line in text.splitlines()
         if line.startswith("| GT on critic and actor earns the most")
     )
     assert "MADDPG" in claim and claim.rstrip(" |").endswith(
@@ -261,10 +270,10 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert (
         "| GT on actor earns more than GT on critic | which network has the attention; Args: "
         "actor_transformer True against False, critic_transformer False against True | - "
-        "| not measured |" in report
+        "| not measured |" in text
     )
     # one of two ran; each claim names what its rows differ in, the Args read off the scripts
-    rnn_claim = next(line for line in report.splitlines() if "| RMADDPG earns more than" in line)
+    rnn_claim = next(line for line in text.splitlines() if "| RMADDPG earns more than" in line)
     assert (
         "| a GRU in every network; Args: buffer_size 200,000 against 1,000,000, total_episodes "
         "56,000 against 120,000 |" in rnn_claim
@@ -273,19 +282,19 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert (
         "| Attention earns more than graph convolution | attention against graph filters in both "
         "networks; Args: actor_transformer True against False, critic_transformer True against "
-        "False |" in report
+        "False |" in text
     )
-    fewest_steps = next(line for line in report.splitlines() if "fewest steps, N = 3" in line)
+    fewest_steps = next(line for line in text.splitlines() if "fewest steps, N = 3" in line)
     # 20 quick steps: a tie
     assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")
-    for name in benchmark["FIGURES"]:
-        assert f"](results/{name})" in report and (out / "results" / name).is_file()
+    for name in report.FIGURES:
+        assert f"](results/{name})" in text and (out / "results" / name).is_file()
 
 
 def test_the_controlled_rows_are_one_setting_of_the_transformer_script_apart():
     """What the claims table says two rows differ in is read off the scripts and their flags, so
     a default moved in a script shows there."""
-    apart = benchmark["args_apart"]
+    apart = rows.args_apart
     full = "GT on critic and actor"
     assert apart(full, "GT script, no RNN") == "rnn True against False"
     assert apart(full, "GT on critic") == "actor_transformer True against False"
@@ -299,10 +308,11 @@ def test_the_controlled_rows_are_one_setting_of_the_transformer_script_apart():
 
 def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quick, tmp_path):
     out, _, _ = quick
-    report = tmp_path / "RESULTS.md"
-    report.write_text(f"old numbers\n{benchmark['READING_MARK']}\n## Reading\n\nWritten by hand.\n")
-    code, _ = sweep(out, "--report-only", "--results", str(report), variants=["MADDPG", "RMADDPG"])
-    text = report.read_text()
+    path = tmp_path / "RESULTS.md"
+    path.write_text(f"old numbers\n{report.READING_MARK}\n## Reading\n\nWritten by hand.\n")
+    code, _ = run_sweep(out, "--report-only", "--results", str(path),
+                        variants=["MADDPG", "RMADDPG"])
+    text = path.read_text()
     assert (
         code == 0
         and "old numbers" not in text
@@ -313,39 +323,37 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
 
 @pytest.mark.parametrize(
     "better, others, higher_is_better, expected",
-    [
-        ([3.0, 3.2], [[1.0, 1.2]], True, "holds"),
-        ([1.0, 3.0], [[1.5, 1.7]], True, "holds, within the seeds' spread"),
-        ([1.0, 1.2], [[3.0, 3.2], [0.0, 0.1]], True, "does not hold"),
-        ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
-        ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
-        ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
-        ([2.3], [[2.0, 2.2]], True, "holds, on one seed"),
-    ],
+    [([3.0, 3.2], [[1.0, 1.2]], True, "holds"),
+     ([1.0, 3.0], [[1.5, 1.7]], True, "holds, within the seeds' spread"),
+     ([1.0, 1.2], [[3.0, 3.2], [0.0, 0.1]], True, "does not hold"),
+     ([1.0, 1.2], [[3.0, 3.2]], False, "holds"),
+     ([2.0, 2.2], [[2.1, 2.3]], False, "holds, within the seeds' spread"),
+     ([2.1, 2.3], [[2.0, 2.2]], False, "does not hold, within the seeds' spread"),
+     ([2.3], [[2.0, 2.2]], True, "holds, on one seed")],
 )
 def test_a_claims_verdict_reads_the_means_and_the_spread(
     better, others, higher_is_better, expected
 ):
-    assert benchmark["verdict"](better, others, higher_is_better) == expected
+    assert claims.verdict(better, others, higher_is_better) == expected
 
 
 def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
     """MADDPG at N = 3: a round (1024 samples, three critics and actors) costs more than the 100
     env steps of acting between two rounds, as every script here is bound by its updates."""
-    cost = benchmark["update_cost"]("maddpg", [], 3, str(tmp_path), acting=4, updates=2)
-    ms_per_round, acting_steps_per_s = cost
+    ms_per_round, acting_steps_per_s = cost.update_cost("maddpg", [], 3, str(tmp_path), acting=4,
+                                                        updates=2)
     assert acting_steps_per_s > 1000 and ms_per_round > 1000 * 100 / acting_steps_per_s
 
 
 def test_the_slurm_array_job_runs_a_task_each_and_the_report_collects_them(tmp_path):
-    code, script = sweep(tmp_path, "--print-sbatch", variants=["MADDPG"])
+    code, script = run_sweep(tmp_path, "--print-sbatch", variants=["MADDPG"])
     path = tmp_path / "sweep.sbatch"
     path.write_text(script)
     assert code == 0 and "#SBATCH --array=0-0" in script and not (tmp_path / "runs").exists()
     env = {**os.environ, "SLURM_ARRAY_TASK_ID": "0", "SLURM_SUBMIT_DIR": str(ROOT)}
     assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 0
-    assert benchmark["finished"](str(tmp_path / "runs" / "maddpg__n3__s1"))
+    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
     env["SLURM_ARRAY_TASK_ID"] = "1"  # no such run: one sentence and exit code 2
     assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 2
-    code, printed = sweep(tmp_path, "--report-only", variants=["MADDPG"])
+    code, printed = run_sweep(tmp_path, "--report-only", variants=["MADDPG"])
     assert code == 0 and "| MADDPG |" in printed

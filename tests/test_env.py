@@ -31,14 +31,9 @@ def test_shapes_and_dtypes(num_agents, num_envs):
     assert (
         terminated.shape == truncated.shape == (E,) and terminated.dtype == truncated.dtype == bool
     )
-    expected = {
-        "adj": ((E, N, N), bool),
-        "pos": ((E, N, 3), np.float32),
-        "collisions": ((E,), np.int64),
-        "detected": ((E, N), bool),
-        "at_goal": ((E, N), bool),
-        "success": ((E,), bool),
-    }
+    expected = {"adj": ((E, N, N), bool), "pos": ((E, N, 3), np.float32),
+                "collisions": ((E,), np.int64), "detected": ((E, N), bool),
+                "at_goal": ((E, N), bool), "success": ((E,), bool)}
     for key, (shape, dtype) in expected.items():
         assert info[key].shape == shape and info[key].dtype == dtype, key
     assert np.isfinite(obs).all() and np.isfinite(rewards).all()
@@ -116,12 +111,10 @@ def test_out_of_range_actions_are_clipped():
 
 @pytest.mark.parametrize(
     "bad, message",
-    [
-        (np.zeros((1, 3, 2)), r"\[num_envs, num_agents, 3\] = \[1, 3, 3\]"),
-        (np.zeros((3, 3)), r"\[1, 3, 3\]"),
-        (np.full((1, 3, 3), np.nan), "finite"),
-        (np.full((1, 3, 3), np.inf), "finite"),
-    ],
+    [(np.zeros((1, 3, 2)), r"\[num_envs, num_agents, 3\] = \[1, 3, 3\]"),
+     (np.zeros((3, 3)), r"\[1, 3, 3\]"),
+     (np.full((1, 3, 3), np.nan), "finite"),
+     (np.full((1, 3, 3), np.inf), "finite")],
 )
 def test_bad_actions_raise_a_clear_error(bad, message):
     env = WargameEnv(seed=0)
@@ -132,14 +125,12 @@ def test_bad_actions_raise_a_clear_error(bad, message):
 
 @pytest.mark.parametrize(
     "kwargs, message",
-    [
-        ({"num_agents": 0}, "num_agents must be a positive integer"),
-        ({"num_envs": -1}, "num_envs must be a positive integer"),
-        ({"max_steps": 2.5}, "max_steps must be a positive integer"),
-        ({"num_radars": -1}, "num_radars must be a non-negative integer"),
-        ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
-        ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
-    ],
+    [({"num_agents": 0}, "num_agents must be a positive integer"),
+     ({"num_envs": -1}, "num_envs must be a positive integer"),
+     ({"max_steps": 2.5}, "max_steps must be a positive integer"),
+     ({"num_radars": -1}, "num_radars must be a non-negative integer"),
+     ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
+     ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max")],
 )
 def test_bad_construction_raises_a_clear_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -153,17 +144,20 @@ def test_step_before_reset_and_bad_placement_raise():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"xy must have shape \[1, 3, 2\]"):
         env.place(xy=np.zeros((3, 2)))
+    state = env.xy.copy()
+    for name, shape in [("xy", (1, 3, 2)), ("z", (1, 3)), ("targets", (1, 3, 2))]:
+        with pytest.raises(ValueError, match=f"{name} must be finite"):
+            env.place(**{name: np.full(shape, np.nan)})
+    assert np.array_equal(env.xy, state)  # a refused placement changes nothing
+    obs, rewards, *_ = env.step(np.zeros((1, 3, 3)))
+    assert np.isfinite(obs).all() and np.isfinite(rewards).all()
 
 
 def head_on(env, z):
     """Two UAVs 0.12 apart flying at each other for five steps: (total collisions, rewards, final
     xy)."""
-    env.place(
-        xy=[[[-0.06, 0.0], [0.06, 0.0]]],
-        z=[z],
-        vel=np.zeros((1, 2, 2)),
-        targets=[[[-0.5, 0.5], [0.5, 0.5]]],
-    )
+    env.place(xy=[[[-0.06, 0.0], [0.06, 0.0]]], z=[z], vel=np.zeros((1, 2, 2)),
+              targets=[[[-0.5, 0.5], [0.5, 0.5]]])
     push = np.array([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
     collisions, rewards = 0, []
     for _ in range(5):
@@ -236,9 +230,8 @@ def test_reward_is_the_coverage_term_of_eq_10():
 def test_assigned_goals_reward_and_observation_use_the_own_target():
     env = WargameEnv(num_agents=2, num_radars=0, assigned_goals=True, seed=0)
     env.reset()
-    obs, _ = env.place(
-        xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]], vel=np.zeros((1, 2, 2))
-    )
+    obs, _ = env.place(xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]],
+                       vel=np.zeros((1, 2, 2)))
     # first target slot: own target, present
     assert obs[0, 0, 5:8] == pytest.approx([0.5, 0.4, 1.0])
     assert obs[0, 0, 8:14] == pytest.approx(np.zeros(6))  # the other slots are empty
@@ -250,9 +243,8 @@ def test_assigned_goals_reward_and_observation_use_the_own_target():
 def test_radar_sees_high_flight_from_far_and_misses_low_flight():
     env = WargameEnv(num_agents=1, num_radars=1, seed=0)
     env.reset()
-    obs, info = env.place(
-        xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]], vel=np.zeros((1, 1, 2))
-    )
+    obs, info = env.place(xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]],
+                          vel=np.zeros((1, 1, 2)))
     assert info["detected"][0, 0]
     radar_slot = 5 + 3 * env.k_targets + 4 * env.k_mates
     # dx, dy, sees me, present
@@ -355,9 +347,8 @@ def test_coverage_counts_the_targets_with_a_uav_on_them():
     targets = [[[0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]]
 
     def park_uav_0_on_target_0(obs, info):  # the others stay far from every target
-        env.place(
-            xy=[[[0.5, 0.5], [-0.9, 0.9], [0.0, 0.9]]], vel=np.zeros((1, 3, 2)), targets=targets
-        )
+        env.place(xy=[[[0.5, 0.5], [-0.9, 0.9], [0.0, 0.9]]], vel=np.zeros((1, 3, 2)),
+                  targets=targets)
         return np.zeros((1, 3, 3), np.float32)
 
     result = env_wargame.rollout(env, park_uav_0_on_target_0, seed=0)
@@ -372,9 +363,8 @@ def test_coverage_counts_the_targets_with_a_uav_on_them():
 @pytest.mark.parametrize("suffix", ["png", "gif"])
 def test_render_episode_writes_a_picture(tmp_path, suffix):
     env = WargameEnv(num_agents=3, max_steps=8)
-    frames = env_wargame.rollout(
-        env, lambda obs, info: env.oracle_actions(), seed=0, record_frames=True
-    )["frames"]
+    frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0,
+                                 record_frames=True)["frames"]
     assert len(frames) == 9
     path = env_wargame.render_episode(frames, str(tmp_path / f"episode.{suffix}"))
     with open(path, "rb") as f:

@@ -49,9 +49,8 @@ def test_actor_and_critic_are_permutation_equivariant(n):
     S = graph["normalized_adjacency"](adj, "cpu")
     S_perm = graph["normalized_adjacency"](adj[:, perm][:, :, perm], "cpu")
     assert torch.allclose(actor(obs, S)[0][:, perm], actor(obs[:, perm], S_perm)[0], atol=1e-5)
-    assert torch.allclose(
-        critic(obs, actions)[:, perm], critic(obs[:, perm], actions[:, perm]), atol=1e-5
-    )
+    assert torch.allclose(critic(obs, actions)[:, perm], critic(obs[:, perm], actions[:, perm]),
+                          atol=1e-5)
 
 
 def test_isolated_uav_gets_a_finite_action_from_its_own_features():

@@ -45,9 +45,8 @@ def test_attention_weights_sum_to_one_over_neighbours_and_self_only():
 def test_edge_features_are_offsets_and_distances():
     pos = np.array([[[0.0, 0.0, 0.1], [0.3, 0.4, 0.5]]], dtype=np.float32)
     graph = gt["make_graph"](np.zeros((1, 2, 2), dtype=bool), pos, "cpu")
-    assert torch.allclose(
-        graph["edges"][0, 0, 1], torch.tensor([0.3, 0.4, 0.4, 0.41**0.5]), atol=1e-6
-    )
+    assert torch.allclose(graph["edges"][0, 0, 1], torch.tensor([0.3, 0.4, 0.4, 0.41**0.5]),
+                          atol=1e-6)
     assert torch.all(graph["mask"][0] == torch.eye(2, dtype=torch.bool))
 
 
@@ -62,9 +61,8 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
     graph_perm = gt["make_graph"](adj[:, perm][:, :, perm], pos[:, perm], "cpu")
     a, _, h_next = actor(obs, graph, h)
     a_perm, _, h_next_perm = actor(obs[:, perm], graph_perm, h[:, perm])
-    assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(
-        h_next[:, perm], h_next_perm, atol=1e-5
-    )
+    assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(h_next[:, perm],
+                                                                            h_next_perm, atol=1e-5)
     q, _ = critic(obs, actions, torch.as_tensor(pos), h)
     q_perm, _ = critic(obs[:, perm], actions[:, perm], torch.as_tensor(pos[:, perm]), h[:, perm])
     assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
@@ -106,16 +104,12 @@ def test_no_rnn_ignores_the_state():
     torch.manual_seed(0)
     actor, critic = gt["Actor"](*SIZES, True, False), gt["Critic"](*SIZES, True, False)
     obs, adj, pos = random_world(3, 3)
-    graph, actions, h = (
-        gt["make_graph"](adj, pos, "cpu"),
-        torch.rand(3, 3, ACT),
-        torch.randn(3, 3, HIDDEN),
-    )
+    graph, actions, h = (gt["make_graph"](adj, pos, "cpu"), torch.rand(3, 3, ACT),
+                         torch.randn(3, 3, HIDDEN))
     assert torch.equal(actor(obs, graph, torch.zeros_like(h))[0], actor(obs, graph, h)[0])
     pos = torch.as_tensor(pos)
-    assert torch.equal(
-        critic(obs, actions, pos, torch.zeros_like(h))[0], critic(obs, actions, pos, h)[0]
-    )
+    assert torch.equal(critic(obs, actions, pos, torch.zeros_like(h))[0],
+                       critic(obs, actions, pos, h)[0])
 
 
 def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
@@ -152,11 +146,9 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
 
 @pytest.mark.parametrize(
     "flag, filter_in, carry_state",
-    [
-        ("--no-actor-transformer", "actor", True),
-        ("--no-critic-transformer", "critic", True),
-        ("--no-rnn", None, False),
-    ],
+    [("--no-actor-transformer", "actor", True),
+     ("--no-critic-transformer", "critic", True),
+     ("--no-rnn", None, False)],
 )
 def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry_state, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):

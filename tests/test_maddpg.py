@@ -81,16 +81,8 @@ def test_gradient_clip_is_per_agent():
 
 def test_other_num_agents_checkpoint_is_refused(trained_run, tmp_path, capsys):
     checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
-    code = run_in_process(
-        "maddpg",
-        "--eval-only",
-        "--checkpoint",
-        checkpoint,
-        "--num-agents",
-        "6",
-        "--output-dir",
-        str(tmp_path),
-    )
+    code = run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--num-agents", "6",
+                          "--output-dir", str(tmp_path))
     assert code == 2
     assert "was trained with 3 UAVs" in capsys.readouterr().err
 
@@ -106,18 +98,8 @@ def test_zero_shot_flag_is_refused(tmp_path, capsys):
 def test_short_training_beats_random_clearly(tmp_path):
     """About 30 s of CPU: 2,200 update rounds (4 per 100 env steps, to learn in fewer steps) must
     clear random."""
-    flags = [
-        "--total-episodes",
-        "2400",
-        "--learning-starts",
-        "5000",
-        "--update-every",
-        "25",
-        "--eval-episodes",
-        "50",
-        "--output-dir",
-        str(tmp_path),
-    ]
+    flags = ["--total-episodes", "2400", "--learning-starts", "5000", "--update-every", "25",
+             "--eval-episodes", "50", "--output-dir", str(tmp_path)]
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process("maddpg", *flags) == 0
     evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))

@@ -62,10 +62,8 @@ def test_results_md_is_the_benchmarks_own_report():
     nothing more, or --re-evaluate, which evaluates the same models again), and every curve it shows
     is in the repo.
     """
-    command = re.search(
-        r"```bash\n(python benchmark\.py [^\n]*--results RESULTS\.md)\n```",
-        (ROOT / "README.md").read_text(),
-    ).group(1)
+    command = re.search(r"```bash\n(python benchmark\.py [^\n]*--results RESULTS\.md)\n```",
+                        (ROOT / "README.md").read_text()).group(1)
     report = (ROOT / "RESULTS.md").read_text()
     assert re.search(f"Written by `{re.escape(command)}( --report-only| --re-evaluate)?`", report)
     for picture in re.findall(r"\]\((results/[\w.]+\.png)\)", report):

@@ -22,9 +22,8 @@ def finished(tmp_path_factory):
     ring)."""
     out = tmp_path_factory.mktemp("rmaddpg")
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        return run_for_globals(
-            "rmaddpg", *TINY, "--hidden-dim", str(HIDDEN), "--output-dir", str(out)
-        )
+        return run_for_globals("rmaddpg", *TINY, "--hidden-dim", str(HIDDEN), "--output-dir",
+                               str(out))
 
 
 def test_stored_states_have_the_buffer_layout(finished):
@@ -84,15 +83,12 @@ def test_no_rnn_ablation_ignores_the_state(network):
     model = rmaddpg[network](N, OBS, ACT, HIDDEN, False)
     obs, actions = torch.randn(4, N, OBS), torch.rand(4, N, ACT)
     inputs = (obs,) if network == "Actor" else (obs, actions)
-    zero, other = model(*inputs, torch.zeros(4, N, HIDDEN)), model(
-        *inputs, torch.randn(4, N, HIDDEN)
-    )
+    zero, other = model(*inputs, torch.zeros(4, N, HIDDEN)), model(*inputs,
+                                                                   torch.randn(4, N, HIDDEN))
     assert torch.equal(zero[0], other[0])
     recurrent = rmaddpg[network](N, OBS, ACT, HIDDEN, True)
-    assert not torch.equal(
-        recurrent(*inputs, torch.zeros(4, N, HIDDEN))[0],
-        recurrent(*inputs, torch.randn(4, N, HIDDEN))[0],
-    )
+    assert not torch.equal(recurrent(*inputs, torch.zeros(4, N, HIDDEN))[0],
+                           recurrent(*inputs, torch.randn(4, N, HIDDEN))[0])
 
 
 @pytest.mark.parametrize("flag, ablated", [("--no-actor-rnn", "actor"),

@@ -19,26 +19,13 @@ import pytest
 import torch
 
 from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
+import training_run
 from env_wargame import WargameEnv
 
-EVAL_KEYS = {
-    "num_agents",
-    "episodes",
-    "return_per_agent",
-    "team_return",
-    "normalized_score",
-    "success_rate",
-    "steps_to_goal_mean",
-    "steps_to_goal_std",
-    "collisions",
-    "detections",
-    "target_gap_at_end",
-    "speed_at_end",
-    "coverage_at_end",
-    "coverage_mean",
-    "uncovered_gap_median",
-    "decision_ms",
-}
+EVAL_KEYS = {"num_agents", "episodes", "return_per_agent", "team_return", "normalized_score",
+             "success_rate", "steps_to_goal_mean", "steps_to_goal_std", "collisions", "detections",
+             "target_gap_at_end", "speed_at_end", "coverage_at_end", "coverage_mean",
+             "uncovered_gap_median", "decision_ms"}
 
 
 def read_progress(run_dir):
@@ -50,14 +37,8 @@ def test_smoke_run_in_a_subprocess_makes_update_rounds(algorithm, tmp_path):
     done = run_subprocess(algorithm, *TINY, "--output-dir", str(tmp_path), timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     run_dir = only_run_dir(tmp_path)
-    for name in (
-        "args.json",
-        "progress.csv",
-        "learning_curve.png",
-        "model.pt",
-        "eval.json",
-        "trajectory.png",
-    ):
+    for name in ("args.json", "progress.csv", "learning_curve.png", "model.pt", "eval.json",
+                 "trajectory.png"):
         assert os.path.isfile(os.path.join(run_dir, name)), name
     rows = read_progress(run_dir)
     assert int(rows[-1]["episode"]) == 32 and int(rows[-1]["global_step"]) == 32 * 25
@@ -114,14 +95,8 @@ def test_same_seed_same_progress(algorithm, trained_run, tmp_path):
 
 def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tmp_path):
     run_dir = trained_run(algorithm)
-    code = run_in_process(
-        algorithm,
-        "--eval-only",
-        "--checkpoint",
-        os.path.join(run_dir, "model.pt"),
-        "--output-dir",
-        str(tmp_path),
-    )
+    code = run_in_process(algorithm, "--eval-only", "--checkpoint",
+                          os.path.join(run_dir, "model.pt"), "--output-dir", str(tmp_path))
     assert code == 0
     again = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     original = read_json(os.path.join(run_dir, "eval.json"))
@@ -140,17 +115,8 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
 def test_zero_shot_evaluation_round_trip(script, trained_run, tmp_path):
     checkpoint = os.path.join(trained_run(script), "model.pt")
-    code = run_in_process(
-        script,
-        "--eval-only",
-        "--checkpoint",
-        checkpoint,
-        "--eval-num-agents",
-        "6",
-        "9",
-        "--output-dir",
-        str(tmp_path),
-    )
+    code = run_in_process(script, "--eval-only", "--checkpoint", checkpoint, "--eval-num-agents",
+                          "6", "9", "--output-dir", str(tmp_path))
     assert code == 0
     evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     assert evaluation["num_agents"] == 3 and set(evaluation["by_num_agents"]) == {"6", "9"}
@@ -165,36 +131,108 @@ def fake_checkpoint(path, variant, num_agents=3):
     return str(path)
 
 
-@pytest.mark.parametrize(
-    "flags, message",
-    [
-        (["--total-episodes", "0"], "--total-episodes must be a positive integer"),
-        (["--num-agents", "-2"], "--num-agents must be a positive integer"),
-        (["--batch-size", "4096", "--buffer-size", "1000"], "must be in that order"),
-        (["--learning-starts", "10", "--batch-size", "64"], "must be in that order"),
-        (["--learning-starts", "5000", "--buffer-size", "4000"], "must be in that order"),
-        (["--tau", "0"], "--tau and --noise-decay-fraction must be in (0, 1]"),
-        (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
-        (["--num-envs", "many"], "invalid int value: 'many'"),
-        (["--eval-only"], "--eval-only needs --checkpoint PATH"),
-        (["--eval-only", "--checkpoint", "missing.pt"], "checkpoint missing.pt does not exist"),
-    ],
-)
-def test_bad_arguments_fail_with_one_sentence(flags, message, tmp_path, capsys):
-    """The command line is a shared block (tests/test_variants.py): maddpg.py stands for all."""
-    assert run_in_process("maddpg", *flags, "--output-dir", str(tmp_path)) == 2
+def checkpoint_with(tmp_path, **changes):
+    """A checkpoint of maddpg.py that is well formed but for `changes` (None removes a key)."""
+    state = {"variant": "maddpg", "args": {"num_agents": 3}, "trained_for": (0, 0, 0)}
+    for key, value in changes.items():
+        target = state["args"] if key in ("num_agents", "seed") else state
+        target.pop(key) if value is None else target.update({key: value})
+    torch.save(state, tmp_path / "given.pt")
+    return str(tmp_path / "given.pt")
+
+
+BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence says)
+    ("--total-episodes 0", "--total-episodes must be a positive integer, got 0"),
+    ("--num-agents -2", "--num-agents must be a positive integer"),
+    ("--batch-size 4096 --buffer-size 1000", "must be in that order"),
+    ("--learning-starts 10 --batch-size 64", "must be in that order"),
+    ("--learning-starts 5000 --buffer-size 4000", "must be in that order"),
+    ("--tau 0", "--tau and --noise-decay-fraction must be in (0, 1]"),
+    ("--noise-decay-fraction 0", "--tau and --noise-decay-fraction must be in (0, 1]"),
+    ("--no-such-flag", "unrecognized arguments: --no-such-flag"),
+    ("--num-envs many", "invalid int value: 'many'"),
+    ("--eval-only", "--eval-only needs --checkpoint PATH"),
+    ("--eval-only --checkpoint missing.pt", "checkpoint missing.pt does not exist"),
+    ("--seed -1", "--seed must be an integer in [0, 2**32), got -1"),
+    ("--seed 18446744073709551616", "--seed must be an integer in [0, 2**32)"),
+    ("--actor-lr inf", "--actor-lr must be a finite non-negative number, got inf"),
+    ("--critic-lr nan", "--critic-lr must be a finite non-negative number, got nan"),
+    ("--exp-name ../../x", "--exp-name must be a plain folder name"),
+    ("--exp-name a/b", "--exp-name must be a plain folder name"),
+    ("--exp-name ..", "--exp-name must be a plain folder name"),
+    ("--buffer-size 1000000000000", "--buffer-size 1000000000000 needs 718,981.0 GiB of memory"),
+    ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file cannot hold a run folder"),
+    ("--output-dir {tmp}/a-file/runs", "--output-dir {tmp}/a-file/runs cannot hold a run folder"),
+    ("--init-from {given:num_agents=3.0}", "--num-agents must be a positive integer, got 3.0 (the "
+     "value in"),
+    ("--init-from {given:num_agents='3'}", "--num-agents must be a positive integer, got '3'"),
+    ("--eval-only --checkpoint {given:seed=-4}", "--seed must be an integer in [0, 2**32), got -4"),
+    ("--init-from {given:trained_for=None}", "is not a checkpoint written by these scripts"),
+    ("--init-from {given:trained_for=(1, 2)}", "is not a checkpoint written by these scripts"),
+]
+
+
+@pytest.mark.parametrize("flags, message", BAD_INPUT, ids=[flags for flags, _ in BAD_INPUT])
+def test_bad_input_ends_in_one_sentence_and_writes_nothing(flags, message, tmp_path, capsys):
+    """The command line and the run folder are shared blocks (tests/test_variants.py): maddpg.py
+    stands for all four. Every refusal comes before a run folder is made."""
+    (tmp_path / "a-file").write_text("not a folder")
+    out = tmp_path / "out"
+
+    def given(match):
+        key, value = match.group(1).split("=")
+        return checkpoint_with(tmp_path, **{key: eval(value)})
+
+    flags = re.sub(r"\{given:([^}]*)\}", given, flags).replace("{tmp}", str(tmp_path))
+    before = sorted(os.listdir(tmp_path))
+    if "--output-dir" not in flags:
+        flags += f" --output-dir {out}"
+    assert run_in_process("maddpg", *flags.split()) == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert not os.listdir(tmp_path)  # it failed before any run folder was made
+    assert message.replace("{tmp}", str(tmp_path)) in err, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == before  # no output folder, no run folder
+    assert (tmp_path / "a-file").read_text() == "not a folder"
+
+
+def test_two_runs_of_one_name_in_one_second_get_two_folders(tmp_path, monkeypatch):
+    """A Slurm array can start two runs of the same --exp-name and seed in the same second: each
+    gets a folder of its own (the shared block makes it with training_run.make_folder), both inside
+    --output-dir, each with its own args.json."""
+    monkeypatch.setattr(training_run.time, "time", lambda: 1_800_000_000.0)
+    first, second = (training_run.make_folder(str(tmp_path / "runs"), "maddpg", 1, {"run": run})
+                     for run in (1, 2))
+    assert [os.path.basename(first), os.path.basename(second)] == ["maddpg__1__1800000000",
+                                                                   "maddpg__1__1800000000__2"]
+    assert [read_json(os.path.join(f, "args.json"))["run"] for f in (first, second)] == [1, 2]
+    assert all(os.path.dirname(f) == str(tmp_path / "runs") for f in (first, second))
+
+
+def test_a_diverging_run_stops_with_one_sentence_and_keeps_its_log(tmp_path):
+    """A learning rate that blows the networks up: the run stops at the episode where a loss or an
+    action went non-finite, says so with the update round, keeps progress.csv and the curve up to
+    there, and writes no model.pt of NaN weights."""
+    flags = [*TINY, "--total-episodes", "64", "--learning-starts", "800", "--actor-lr", "1e30",
+             "--critic-lr", "1e30", "--output-dir", str(tmp_path)]
+    done = run_subprocess("graph_transformer_maddpg", *flags)
+    sentences = [line for line in re.split(r"[\r\n]", done.stderr)
+                 if line.strip() and not line.startswith("graph_transformer_maddpg: ")]  # the bar
+    assert done.returncode == 2 and len(sentences) == 1 and "Traceback" not in done.stderr
+    assert re.search(r"training diverged by update round \d+ \(a non-finite loss or action\)",
+                     sentences[0])
+    run_dir = only_run_dir(tmp_path)
+    assert {"progress.csv", "learning_curve.png"} <= set(os.listdir(run_dir))
+    assert not os.path.exists(os.path.join(run_dir, "model.pt"))
+    rows = read_progress(run_dir)
+    assert len(rows) == 2 and f"up to episode {rows[-1]['episode']}" in sentences[0]
 
 
 def test_checkpoint_of_another_variant_is_refused(algorithm, tmp_path, capsys):
     other = "graph_maddpg" if algorithm != "graph_maddpg" else "maddpg"
     path = fake_checkpoint(tmp_path / "other.pt", other)
     assert (
-        run_in_process(
-            algorithm, "--eval-only", "--checkpoint", path, "--output-dir", str(tmp_path / "o")
-        )
+        run_in_process(algorithm, "--eval-only", "--checkpoint", path, "--output-dir",
+                       str(tmp_path / "o"))
         == 2
     )
     assert f"was trained by {other}.py, not {algorithm}.py" in capsys.readouterr().err
@@ -259,16 +297,8 @@ def test_init_from_another_n_starts_from_the_networks(script, trained_run, tmp_p
     """A size-agnostic network trained on 3 UAVs goes on learning on 6: the weights come over, the
     count starts again, and args.json and eval.json say where the run started from."""
     origin = os.path.join(trained_run(script), "model.pt")
-    flags = [
-        "--init-from",
-        origin,
-        "--num-agents",
-        "6",
-        "--total-episodes",
-        "16",
-        "--actor-lr",
-        "5e-4",
-    ]
+    flags = ["--init-from", origin, "--num-agents", "6", "--total-episodes", "16", "--actor-lr",
+             "5e-4"]
     no_updates = ["--learning-starts", "2000"]  # so the saved networks are the loaded ones
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process(script, *flags, *no_updates, "--output-dir", str(tmp_path)) == 0
@@ -295,14 +325,8 @@ def stop_training(algorithm, tmp_path, stop, **popen):
     """Start a long training, send `stop` once it has logged a few episodes; check that it saved and
     exited 130."""
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / f"{algorithm}.py"), *flags],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        **popen,
-    )
+    process = subprocess.Popen([sys.executable, str(ROOT / f"{algorithm}.py"), *flags], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     deadline = time.time() + 120
     # wait until training has logged a few episodes and made update rounds
     while time.time() < deadline:

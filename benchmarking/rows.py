@@ -1,0 +1,137 @@
+"""What a sweep runs: Table 1's rows (a script and its flags), the plan of runs over UAV counts and
+seeds, each run's folder and command line, and the Args a row trains with."""
+
+import ast
+import dataclasses
+import functools
+import glob
+import os
+import runpy
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ZERO_SHOT = ["--eval-num-agents", "6", "9"]
+VARIANTS = {  # the rows of Table 1: a script and its flags
+    "MADDPG": ("maddpg", []),
+    "RMADDPG": ("rmaddpg", []),
+    "Graph": ("graph_maddpg", ZERO_SHOT),
+    "GT on critic": ("graph_transformer_maddpg", ["--no-actor-transformer", *ZERO_SHOT]),
+    "GT on actor": ("graph_transformer_maddpg", ["--no-critic-transformer", *ZERO_SHOT]),
+    "GT on critic and actor": ("graph_transformer_maddpg", ZERO_SHOT),
+    # the controlled rows: each one flag of the transformer script away from the full method
+    "GT script, graph filters": ("graph_transformer_maddpg",
+                                 ["--no-actor-transformer", "--no-critic-transformer", *ZERO_SHOT]),
+    "GT script, no RNN": ("graph_transformer_maddpg", ["--no-rnn", *ZERO_SHOT]),
+}
+GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
+"""the scripts whose networks act for any N: at scale their rows run the curriculum"""
+CURRICULUM_NUM_AGENTS = 6
+CURRICULUM = "--total-episodes 24000 --noise-start 0.05 --eval-num-agents 3 9".split()
+"""a graph row at scale (README, More UAVs): on 6 UAVs from its 3-UAV run, with little noise"""
+QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
+         " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20").split()
+"""a budget that still makes update rounds, for tests and for a first look at the pipeline"""
+
+
+def plan(variants, seeds, num_agents, seeds_at_scale=None):
+    """The runs (row, N, seed): 3 UAVs first, seed by seed, so that a sweep stopped half way has
+    every row at its first seeds; then the first `seeds_at_scale` seeds (all by default) on more."""
+    runs = [(v, n, s) for n in num_agents if n == 3 for s in seeds for v in variants]
+    return runs + [(v, n, s) for s in seeds[:seeds_at_scale] for v in variants
+                   for n in counts_at_scale(v, num_agents)]
+
+
+def evaluation_budget(args):
+    """(episodes, steps) of the scripts' evaluation: theirs, or the quick budget's with --quick."""
+    return (4, 20) if args.quick else (100, 100)
+
+
+def slug(variant):
+    return variant.lower().replace(",", "").replace(" ", "_")
+
+
+def run_folder(args, variant, num_agents, seed):
+    """The folder of one run of the plan; the script makes its own run folder inside it."""
+    return os.path.join(args.output_dir, "runs", f"{slug(variant)}__n{num_agents}__s{seed}")
+
+
+def finished(folder):
+    """The run's folder (the script's own sub-folder) once its eval.json exists, else None."""
+    done = sorted(glob.glob(os.path.join(folder, "*", "eval.json")))
+    return os.path.dirname(done[-1]) if done else None
+
+
+def model_of(folder):
+    """A finished run's model.pt, or None (not finished, or restored from the records without
+    it)."""
+    done = finished(folder)
+    model = done and os.path.join(done, "model.pt")
+    return model if model and os.path.isfile(model) else None
+
+
+def curriculum(variant):
+    """Whether this row's runs at scale start from its 3-UAV networks."""
+    return VARIANTS[variant][0] in GRAPH_SCRIPTS
+
+
+def counts_at_scale(variant, num_agents):
+    """The UAV counts other than 3 that this row trains on, when `num_agents` asks for scale."""
+    at_scale = [n for n in num_agents if n != 3]
+    return [CURRICULUM_NUM_AGENTS] if at_scale and curriculum(variant) else at_scale
+
+
+def starts_from(args, variant, num_agents, seed):
+    """The model.pt a run starts from: None for a run from scratch, "" while its 3-UAV run has not
+    finished."""
+    if num_agents == 3 or not curriculum(variant):
+        return None
+    return model_of(run_folder(args, variant, 3, seed)) or ""
+
+
+def command(args, variant, num_agents, seed, python=sys.executable):
+    """The run's command line; call it once starts_from() is not ""."""
+    script, flags = VARIANTS[variant]
+    if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
+        flags = [f for f in flags if f not in ZERO_SHOT]
+    checkpoint = starts_from(args, variant, num_agents, seed)
+    if checkpoint:
+        flags = [*flags, "--init-from", checkpoint, *CURRICULUM]
+    elif num_agents != 3:
+        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
+        # not much longer
+        episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
+        flags = [*flags, "--total-episodes", str(episodes)]
+    return [python, f"{script}.py", *flags, "--num-agents", str(num_agents), "--seed", str(seed),
+            "--exp-name", slug(variant), "--output-dir",
+            run_folder(args, variant, num_agents, seed), *(QUICK if args.quick else [])]
+
+
+def script_defaults(script, *names):
+    """The defaults of these Args fields of a script, read from its source (sized for 3 UAVs)."""
+    with open(os.path.join(ROOT, f"{script}.py")) as f:
+        tree = ast.parse(f.read())
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    return {a.target.id: ast.literal_eval(a.value) for a in body
+            if isinstance(a, ast.AnnAssign) and a.target.id in names}
+
+
+@functools.cache
+def training_args(variant):
+    """The Args a row trains with on 3 UAVs, as its script's own parse_args reads its flags (the
+    evaluation's fields and the run's name left out)."""
+    script, flags = VARIANTS[variant]
+    parse_args = runpy.run_path(os.path.join(ROOT, f"{script}.py"), run_name=script)["parse_args"]
+    values = dataclasses.asdict(parse_args(flags))
+    return {k: v for k, v in values.items() if k != "exp_name" and not k.startswith("eval_")}
+
+
+def args_apart(variant, other):
+    """The Args that two rows train with differently, `name this against that`, for the fields of
+    both scripts."""
+    def text(value):
+        return f"{value:,}" if type(value) is int else str(value)
+
+    mine, theirs = training_args(variant), training_args(other)
+    apart = [f"{name} {text(mine[name])} against {text(theirs[name])}"
+             for name in sorted(mine.keys() & theirs.keys()) if mine[name] != theirs[name]]
+    return ", ".join(apart) or "none"

@@ -1,0 +1,246 @@
+"""Running the plan: the runs not finished yet, a few at a time, each a script in a subprocess of
+its own; resuming (a finished run is skipped, a run alive in another sweep is left to it, and the
+records in results/runs.json stand in for run folders on a fresh clone); the cluster hand-off
+(--print-commands, --print-sbatch); and --re-evaluate."""
+
+import concurrent.futures
+import csv
+import glob
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import tempfile
+
+from tqdm import tqdm
+
+from benchmarking.rows import ROOT, VARIANTS, command, finished, run_folder, starts_from
+
+RUNNING = "running.pid"
+"""a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
+RECORDS = "runs.json"
+"""beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
+committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
+RECORD_FIELDS = {"finished_at", "folder", "args", "eval", "progress"}
+RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
+"""the progress.csv columns that the curves and the table read, kept at most 200 rows a run"""
+
+
+def read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def write_json(path, value):
+    with open(path, "w") as f:
+        json.dump(value, f, indent=2)
+
+
+# ---------------------------------------------------------------------- the records
+def records_path(args):
+    return os.path.join(os.path.dirname(os.path.abspath(args.results)), "results", RECORDS)
+
+
+def load_records(path, report=True):
+    """The records file, {run name: record}. A line that does not parse (the file holds a run per
+    line) or a record that lacks a field is reported on stderr and left out, so that its run counts
+    as not recorded and runs again."""
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        text = f.read()
+    try:
+        lines = [(0, json.loads(text))]
+    except json.JSONDecodeError:  # find the lines at fault, keep the others
+        lines = list(enumerate(text.splitlines(), 1))
+    records = {}
+    for number, line in lines:
+        where = f"{path}, line {number}" if number else path
+        try:
+            parsed = line if number == 0 else json.loads("{" + line.strip().rstrip(",") + "}")
+        except json.JSONDecodeError as error:
+            if report and line.strip() not in ("{", "}", ""):
+                print(f"{where}: not a record ({error.msg}): its run counts as not recorded and "
+                      "runs again", file=sys.stderr)
+            continue
+        for name, record in parsed.items():
+            if isinstance(record, dict) and RECORD_FIELDS <= record.keys():
+                records[name] = record
+            elif report:
+                print(f"{where}: the record of {name} lacks a field of "
+                      f"{', '.join(sorted(RECORD_FIELDS))}: it runs again", file=sys.stderr)
+    return records
+
+
+def save_records(args, plan):
+    """Add every finished run of the plan to the records beside the report (others are kept)."""
+    path = records_path(args)
+    records = load_records(path, report=False)  # restore_records said what it left out
+    for p in plan:
+        folder = finished(run_folder(args, *p))
+        if not folder:
+            continue
+        with open(os.path.join(folder, "progress.csv")) as f:
+            rows = list(csv.DictReader(f))
+        kept = sorted({*range(0, len(rows), -(-len(rows) // 200)), len(rows) - 1})
+        records[os.path.basename(run_folder(args, *p))] = {
+            "finished_at": os.path.getmtime(os.path.join(folder, "eval.json")),
+            "folder": os.path.basename(folder),
+            "args": read_json(os.path.join(folder, "args.json")),
+            "eval": read_json(os.path.join(folder, "eval.json")),
+            "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept]}
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:  # a run per line: a new run is a one-line diff
+        lines = [f"{json.dumps(k)}: {json.dumps(v)}" for k, v in sorted(records.items())]
+        f.write("{\n" + ",\n".join(lines) + "\n}\n")
+
+
+def restore_records(args, plan):
+    """Write a run folder (eval.json, args.json, the recorded progress rows; no model.pt) for each
+    run of the plan that the records hold and this machine has not finished."""
+    records = load_records(records_path(args))
+    for p in plan:
+        record = records.get(os.path.basename(run_folder(args, *p)))
+        if record is None or finished(run_folder(args, *p)):
+            continue
+        folder = os.path.join(run_folder(args, *p), record["folder"])
+        os.makedirs(folder, exist_ok=True)
+        write_json(os.path.join(folder, "args.json"), record["args"])
+        with open(os.path.join(folder, "progress.csv"), "w", newline="") as f:
+            csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+        write_json(os.path.join(folder, "eval.json"), record["eval"])
+        os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
+
+
+# ---------------------------------------------------------------------- running
+def running_elsewhere(folder):
+    """True while the run in this folder is alive in another sweep: its marker names a live PID on
+    this machine. A marker written on another machine counts as alive, since its PID cannot be
+    checked from here."""
+    try:
+        with open(os.path.join(folder, RUNNING)) as f:
+            host, pid = f.read().split()
+        if host == platform.node():
+            os.kill(int(pid), 0)  # signal 0 checks that the process exists and sends nothing
+    except (OSError, ValueError):  # no marker, an unreadable one, or its process is gone
+        return False
+    return True
+
+
+def run(args, variant, num_agents, seed):
+    """The run's exit code, or None when it finished or started in another sweep since this one
+    began."""
+    folder = run_folder(args, variant, num_agents, seed)
+    if finished(folder) or running_elsewhere(folder):
+        return variant, num_agents, seed, None
+    os.makedirs(folder, exist_ok=True)
+    marker = os.path.join(folder, RUNNING)
+    with open(os.path.join(folder, "log.txt"), "w") as log:
+        process = subprocess.Popen(command(args, variant, num_agents, seed), cwd=ROOT,
+                                   stdout=log, stderr=log)
+        with open(marker, "w") as f:  # the child's PID: it outlives a sweep that was killed
+            f.write(f"{platform.node()} {process.pid}\n")
+        code = process.wait()
+    os.remove(marker)
+    return variant, num_agents, seed, code, os.path.join(folder, "log.txt")
+
+
+def re_evaluate(args, variant, num_agents, seed):
+    """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put
+    the new eval.json in the run's folder. The file keeps the training's time, which the report
+    gives as when it finished."""
+    log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
+    folder = finished(run_folder(args, variant, num_agents, seed))  # main passes runs with a model
+    evaluation = os.path.join(folder, "eval.json")
+    with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
+        checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
+        code = subprocess.call([sys.executable, f"{VARIANTS[variant][0]}.py", "--eval-only",
+                                "--checkpoint", checkpoint, "--output-dir", scratch],
+                               cwd=ROOT, stdout=log, stderr=log)
+        if code == 0:
+            trained_at = os.path.getmtime(evaluation)
+            os.replace(glob.glob(os.path.join(scratch, "*", "eval.json"))[0], evaluation)
+            os.utime(evaluation, (trained_at, trained_at))
+    return variant, num_agents, seed, code, log_path
+
+
+def in_parallel(args, job, plan, what):
+    """job(args, *p) for each p of the plan, args.workers at a time; the failures, one line each."""
+    failed = []
+    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+        jobs = [pool.submit(job, args, *p) for p in plan]
+        for done in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run",
+                         desc=what):
+            variant, num_agents, seed, code, log = done.result()
+            if code:
+                failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, "
+                              f"log in {log}")
+    for line in failed:
+        print(f"failed: {line}")
+    return failed
+
+
+def sweep(args, plan):
+    """The runs not finished yet: those from scratch or from 3 UAVs' finished runs first, then
+    those whose 3-UAV run this sweep made."""
+    todo = [p for p in plan if finished(run_folder(args, *p)) is None]
+    elsewhere = [p for p in todo if running_elsewhere(run_folder(args, *p))]
+    todo = [p for p in todo if p not in elsewhere]
+    workers = f"{args.workers} worker" + "s" * (args.workers > 1)
+    running = f"{len(elsewhere)} running in another sweep, " if elsewhere else ""
+    print(f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, "
+          f"{running}{len(todo)} to run on {workers}")
+    for p in elsewhere:
+        marker = os.path.join(run_folder(args, *p), RUNNING)
+        print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
+    later = [p for p in todo if starts_from(args, *p) == ""]
+    failed = in_parallel(args, run, [p for p in todo if p not in later], "benchmark")
+    if later:
+        failed += in_parallel(args, run, [p for p in later if starts_from(args, *p)],
+                              "benchmark, from 3 UAVs")
+    for variant, num_agents, seed in (p for p in later if starts_from(args, *p) == ""):
+        print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish, "
+              "or was restored from the records without its model.pt")
+    return failed
+
+
+# ---------------------------------------------------------------------- the cluster hand-off
+def print_commands(args, plan, argv):
+    """The runs not finished yet, as command lines (--print-commands) or as a Slurm array job
+    (--print-sbatch); what is left out is said on stderr, so that stdout stays runnable."""
+    done = [p for p in plan if finished(run_folder(args, *p))]
+    waiting = [p for p in plan if p not in done and starts_from(args, *p) == ""]
+    if done:
+        print(f"{len(done)} runs finished before: not printed", file=sys.stderr)
+    if waiting:
+        print(f"{len(waiting)} runs start from 3-UAV runs that have not finished: print the "
+              "commands again once they have", file=sys.stderr)
+    ready = [p for p in plan if p not in done and p not in waiting]
+    if ready and args.print_sbatch:
+        print(sbatch_script(args, ready, argv))
+    elif ready:
+        print("\n".join(shlex.join(command(args, *p, python="python")) for p in ready))
+
+
+def sbatch_script(args, plan, argv):
+    """A Slurm array job with one task per run of the plan, each the command --print-commands
+    prints; --report-only then builds the table and the report from their folders."""
+    cases = [f"  {i}) {shlex.join(command(args, *p, python='python'))} ;;"
+             for i, p in enumerate(plan)]
+    report = shlex.join(["python", "benchmark.py", *[a for a in argv if a != "--print-sbatch"]])
+    return "\n".join([
+        "#!/bin/bash",
+        "#SBATCH --job-name=graph-maddpg-benchmark",
+        f"#SBATCH --array=0-{len(plan) - 1}",
+        "#SBATCH --cpus-per-task=1",
+        "#SBATCH --time=04:00:00",
+        f"# written by: python benchmark.py {shlex.join(argv)}",
+        "# Submit it from the repository with `sbatch FILE`; when every task is done, collect:",
+        f"#   {report} --report-only",
+        'cd "${SLURM_SUBMIT_DIR:-.}"',
+        'case "$SLURM_ARRAY_TASK_ID" in',
+        *cases,
+        '  *) echo "no run number $SLURM_ARRAY_TASK_ID in this array" >&2; exit 2 ;;',
+        "esac"])
