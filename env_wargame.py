@@ -25,6 +25,13 @@ colliding. A UAV touching no target adds nothing else; the scale is one world
 unit of distance per target per step. `assigned_goals=True` gives UAV i the
 target i instead (then E_c is the distance to the UAV's own target).
 
+`reward="coverage"` prices each thing on its own, the same at every N (the
+peers' way: MPE, InforMARL, EPC): minus each target's distance in units of the
+3-UAV arena, plus `cover_bonus` per target a UAV is on, minus `collision_price`
+per colliding pair. Eq. (10) above makes a collision cost N times the diagonal
+and pays nothing for being on a target, so on many UAVs it asks them to stop
+short of their targets.
+
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
 3 nearest targets, the 2 nearest teammates and radars, zero-padded with a mask),
@@ -63,6 +70,8 @@ PIXELS_PER_UNIT = 100.0
 UAV_COLLISION_TYPE = 1
 EVAL_SEED = 1_000_003
 """seed of the fixed evaluation episodes; training runs seed their envs from small integers"""
+REWARDS = ("eq10", "coverage")
+"""the reward's forms: Eq. (10) as the paper prints it, and one that pays for covering a target"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
 """the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
 
@@ -83,7 +92,8 @@ class WargameEnv:
                  sensor_range=1.0, k_targets=3, k_mates=2, k_radars=2, uav_radius=0.05,
                  goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
                  z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
-                 radar_range_high=0.7, detect_penalty=0.1, beta=None, dt=0.1, substeps=None):
+                 radar_range_high=0.7, detect_penalty=0.1, reward="eq10", beta=None,
+                 collision_price=8.5, cover_bonus=1.0, dt=0.1, substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
@@ -101,6 +111,8 @@ class WargameEnv:
             raise ValueError(f"num_radars must be a non-negative integer, got {num_radars!r}")
         if not z_min < z_max:
             raise ValueError(f"z_min must be below z_max, got {z_min} and {z_max}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         self.num_agents, self.num_radars = num_agents, num_radars
         self.num_envs, self.max_steps = num_envs, max_steps
         self.assigned_goals = assigned_goals
@@ -117,6 +129,8 @@ class WargameEnv:
         # colliding must never pay better than any outcome without one: beta >= the largest
         # distance sum
         self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
+        self.reward, self.collision_price, self.cover_bonus = reward, collision_price, cover_bonus
+        self._distance_scale = math.sqrt(num_agents / 3)  # the arena's growth: 1 at N = 3
         # self (x, y, z, vx, vy) + k targets (dx, dy, present)
         #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
         self.obs_dim = 5 + 3 * k_targets + 4 * k_mates + 4 * k_radars
@@ -200,14 +214,26 @@ class WargameEnv:
         info = self._info(m)
         if self.assigned_goals:
             coverage_cost = m["own_target_dist"].sum(axis=-1)
+            covered = info["at_goal"].sum(axis=-1)
         else:  # E_c read per target: the distance from each target to its nearest UAV
             coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
-        team_reward = np.where(self._collisions > 0, -self.beta, -coverage_cost)  # Eq. (10)
-        team_reward = team_reward - self.detect_penalty * info["detected"].sum(axis=-1)
+            covered = (m["target_dist"] < self.goal_radius).any(axis=1).sum(axis=-1)
+        team_reward = self.team_reward(coverage_cost, covered, self._collisions,
+                                       info["detected"].sum(axis=-1))
         rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)  # shared by all
         terminated = np.zeros(E, dtype=bool)  # a time limit is not a terminal state
         truncated = np.full(E, self._t >= self.max_steps)
         return self._observe(m), rewards, terminated, truncated, info
+
+    def team_reward(self, coverage_cost, covered, collisions, detected):
+        """The shared reward of each copy [E] from its distance sum, covered targets, colliding
+        pairs and UAVs seen by a radar this step."""
+        if self.reward == "eq10":  # as printed: a step with a collision costs beta, nothing else
+            team_reward = np.where(collisions > 0, -self.beta, -coverage_cost)  # Eq. (10)
+        else:  # "coverage": each term per target or per pair, on the scale of 3 UAVs at every N
+            team_reward = (-coverage_cost / self._distance_scale + self.cover_bonus * covered
+                           - self.collision_price * collisions)
+        return team_reward - self.detect_penalty * detected
 
     # ------------------------------------------------------------------ physics
     def _spawn_apart(self, rng, margin):
@@ -504,15 +530,15 @@ def normalized_score(team_return, base):
     return (team_return - random_return) / (oracle_return - random_return)
 
 
-def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=False):
+def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=False, **env_kwargs):
     """What every script's eval.json holds for one UAV count, and copy 0's frames: noise-free
-    episodes on EVAL_SEED (never a training seed), scored against the baselines, and the decision
-    time. policy_factory() gives a fresh act_fn(obs, info), so a recurrent policy starts each
-    rollout from a zero state."""
-    env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps)
+    episodes on EVAL_SEED (never a training seed), scored against the baselines on the same world
+    (env_kwargs), and the decision time. policy_factory() gives a fresh act_fn(obs, info), so a
+    recurrent policy starts each rollout from a zero state."""
+    env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps, **env_kwargs)
     result = rollout(env, policy_factory(), EVAL_SEED, record_frames=record_frames)
     stats = {"num_agents": num_agents, **summarize(result)}
-    base = baselines(num_agents, episodes=episodes, max_steps=max_steps)
+    base = baselines(num_agents, episodes=episodes, max_steps=max_steps, **env_kwargs)
     stats["normalized_score"] = float(normalized_score(stats["team_return"], base))
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
     stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps)

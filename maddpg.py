@@ -59,6 +59,8 @@ class Args:
     """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
+    reward: str = "eq10"
+    """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 120_000
     """training episodes over all env copies (the paper: 25,000; here 3M env steps, 10 CPU min)"""
@@ -187,6 +189,8 @@ def requirement(name, kind, value):
     if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
         plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
         return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
+    if kind is str and name == "reward":
+        return None if value in env_wargame.REWARDS else f"one of {', '.join(env_wargame.REWARDS)}"
     if kind is str:
         return None if type(value) is str else "a string"
     if kind == tuple[int, ...]:
@@ -281,7 +285,7 @@ if __name__ == "__main__":
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
-                                 seed=args.seed)
+                                 seed=args.seed, reward=args.reward)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers

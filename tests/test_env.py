@@ -390,3 +390,59 @@ def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, mo
     out = capsys.readouterr().out
     assert "oracle" in out and "random" in out and "env-steps/s" in out
     assert picture.is_file()
+
+
+# The reward's rules, held for both forms: Eq. (10) as printed and the coverage reward.
+def reward_terms(env, seed=0, copies=256):
+    """Random distance sums (up to the arena's largest), covered targets and detections [copies]."""
+    rng = np.random.default_rng(seed)
+    largest = env.num_agents * 2 * np.sqrt(2) * env.arena_half
+    return (rng.uniform(0, largest, copies), rng.integers(0, env.num_agents + 1, copies),
+            rng.integers(0, env.num_agents + 1, copies))
+
+
+@pytest.mark.parametrize("num_agents", [3, 6, 9])
+@pytest.mark.parametrize("reward", env_wargame.REWARDS)
+def test_colliding_never_pays_better_than_not_colliding(reward, num_agents):
+    env = WargameEnv(num_agents=num_agents, reward=reward)
+    cost, covered, detected = reward_terms(env)
+    calm = env.team_reward(cost, covered, np.zeros_like(cost), detected)
+    for pairs in (1, 2, num_agents):
+        crash = env.team_reward(cost, covered, np.full_like(cost, pairs), detected)
+        assert (crash < calm).all()  # in the same state
+        if reward == "eq10":  # and, as printed, at or below any distance without a collision
+            largest = np.full_like(cost, env.num_agents * 2 * np.sqrt(2) * env.arena_half)
+            assert (crash <= env.team_reward(largest, covered, np.zeros_like(cost), detected)).all()
+
+
+@pytest.mark.parametrize("reward, pays", [("eq10", 0.0), ("coverage", 1.0)])
+def test_covering_a_target_pays_what_the_distance_alone_does_not(reward, pays):
+    """A UAV just inside the goal radius against just outside it: the coverage reward pays its
+    bonus for the step, Eq. (10) only the 0.002 of distance (flat across the line success is
+    measured at)."""
+    rewards = []
+    for gap in (0.099, 0.101):  # UAV 0 by its target, the other two on theirs, far apart
+        env = quiet_env(num_agents=3, reward=reward)
+        xy = [[[0.0, 0.0], [0.6, 0.6], [-0.6, 0.6]]]
+        env.place(xy=xy, vel=np.zeros((1, 3, 2)), targets=[[[gap, 0.0], xy[0][1], xy[0][2]]])
+        rewards.append(env.step(np.zeros((1, 3, 3)))[1][0, 0])
+    assert rewards[0] - rewards[1] == pytest.approx(pays + 0.002, abs=1e-5)
+
+
+def test_the_coverage_rewards_prices_do_not_grow_with_n():
+    """Per target and per colliding pair, the coverage reward is the same at N = 3, 6 and 9: a
+    target at the same place in an arena grown by sqrt(N / 3) costs the same, a pair the same."""
+    per_target, per_pair = set(), set()
+    for n in (3, 6, 9):
+        env = WargameEnv(num_agents=n, reward="coverage")
+        distance = 0.3 * np.sqrt(n / 3)  # each target 0.3 of the 3-UAV arena away
+        calm = env.team_reward(np.array([n * distance]), 1, np.array([0]), 0)[0]
+        crash = env.team_reward(np.array([n * distance]), 1, np.array([1]), 0)[0]
+        per_target.add(round(float(calm - env.cover_bonus) / n, 9))
+        per_pair.add(round(float(calm - crash), 9))
+    assert per_target == {-0.3} and per_pair == {env.collision_price}
+
+
+def test_an_unknown_reward_is_refused():
+    with pytest.raises(ValueError, match="reward must be one of eq10, coverage"):
+        WargameEnv(reward="points")
