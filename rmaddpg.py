@@ -261,9 +261,11 @@ def parse_args(argv=None):
     if not args.batch_size <= args.learning_starts <= args.buffer_size:
         fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
              f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
-    if not (0 < args.tau <= 1 and args.gamma <= 1 and 0 < args.noise_decay_fraction <= 1):
-        fail(f"--tau and --noise-decay-fraction must be in (0, 1] and --gamma in [0, 1], got "
-             f"{args.tau}, {args.noise_decay_fraction} and {args.gamma}")
+    for name in ("tau", "noise_decay_fraction"):  # fractions that divide or mix: never 0
+        if not 0 < getattr(args, name) <= 1:
+            fail(f"--{name.replace('_', '-')} must be in (0, 1], got {getattr(args, name)}")
+    if not args.gamma <= 1:
+        fail(f"--gamma must be in [0, 1], got {args.gamma}")
     return args
 
 
