@@ -83,10 +83,11 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
     shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
     code, printed = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"))
     assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
-    rows = [f"| {row} |" for row in ROWS]
-    assert [l for l in printed.splitlines() if l.startswith(tuple(rows))] == [
-        l for l in printed_there.splitlines() if l.startswith(tuple(rows))
-    ]
+    def table_rows(text):
+        return [line for line in text.splitlines() if line.startswith(tuple(f"| {row} |"
+                                                                              for row in ROWS))]
+
+    assert table_rows(printed) == table_rows(printed_there)
     assert not list((tmp_path / "runs").rglob("model.pt"))  # the records hold no networks
     # so the curriculum cannot start from a recorded 3-UAV run: said, not failed
     row = "GT on critic and actor"
@@ -159,12 +160,8 @@ def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
                               "1", "2", "3", "--seeds-at-scale", "1", variants=["MADDPG"])
     runs = [shlex.split(line) for line in printed.strip().splitlines()]
     assert code == 0
-    assert [(value_of(argv, "--num-agents"), value_of(argv, "--seed")) for argv in runs] == [
-        ("3", "1"),
-        ("3", "2"),
-        ("3", "3"),
-        ("6", "1"),
-    ]
+    planned = [(value_of(argv, "--num-agents"), value_of(argv, "--seed")) for argv in runs]
+    assert planned == [("3", "1"), ("3", "2"), ("3", "3"), ("6", "1")]
 
 
 def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path):
@@ -245,10 +242,8 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     assert code == 1
     assert "failed: Broken, N = 3, seed 1: exit code 2" in printed
     assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
-    assert (
-        "unrecognized arguments: --no-such-flag"
-        in (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
-    )
+    log = (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
+    assert "unrecognized arguments: --no-such-flag" in log
 
 
 def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
@@ -258,32 +253,22 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in text  # the paper's own row
     short = text.partition("In short")[2].partition("\n\n## ")[0]
     assert short.count("\n| MADDPG | 1 | ") == 1 and "\n| GT on critic and actor | 1 | " in short
-    claim = next(
-        line
-        for line in text.splitlines()
-        if line.startswith("| GT on critic and actor earns the most")
-    )
-    assert "MADDPG" in claim and claim.rstrip(" |").endswith(
-        ("hold, on one seed", "holds, on one seed")
-    )
-    # neither ran
-    assert (
-        "| GT on actor earns more than GT on critic | which network has the attention; Args: "
-        "actor_transformer True against False, critic_transformer False against True | - "
-        "| not measured |" in text
-    )
+    claim = next(line for line in text.splitlines()
+                 if line.startswith("| GT on critic and actor earns the most"))
+    assert "MADDPG" in claim
+    assert claim.rstrip(" |").endswith(("hold, on one seed", "holds, on one seed"))
+    neither_ran = ("| GT on actor earns more than GT on critic | which network has the attention; "
+                   "Args: actor_transformer True against False, critic_transformer False against "
+                   "True | - | not measured |")
+    assert neither_ran in text
     # one of two ran; each claim names what its rows differ in, the Args read off the scripts
     rnn_claim = next(line for line in text.splitlines() if "| RMADDPG earns more than" in line)
-    assert (
-        "| a GRU in every network; Args: buffer_size 200,000 against 1,000,000, total_episodes "
-        "56,000 against 120,000 |" in rnn_claim
-    )
+    assert ("| a GRU in every network; Args: buffer_size 200,000 against 1,000,000, total_episodes "
+            "56,000 against 120,000 |") in rnn_claim
     assert "| return per agent: MADDPG " in rnn_claim
-    assert (
-        "| Attention earns more than graph convolution | attention against graph filters in both "
-        "networks; Args: actor_transformer True against False, critic_transformer True against "
-        "False |" in text
-    )
+    assert ("| Attention earns more than graph convolution | attention against graph filters in "
+            "both networks; Args: actor_transformer True against False, critic_transformer True "
+            "against False |") in text
     fewest_steps = next(line for line in text.splitlines() if "fewest steps, N = 3" in line)
     # 20 quick steps: a tie
     assert fewest_steps.endswith("| not decided: no episode of any row reached the goal |")
@@ -298,9 +283,8 @@ def test_the_controlled_rows_are_one_setting_of_the_transformer_script_apart():
     full = "GT on critic and actor"
     assert apart(full, "GT script, no RNN") == "rnn True against False"
     assert apart(full, "GT on critic") == "actor_transformer True against False"
-    assert apart(full, "GT script, graph filters") == (
-        "actor_transformer True against False, critic_transformer True against False"
-    )
+    assert apart(full, "GT script, graph filters") == ("actor_transformer True against False, "
+                                                       "critic_transformer True against False")
     # Graph against MADDPG is more than its graph filters: the table says so
     assert "critic_lr 0.01 against 0.001" in apart("MADDPG", "Graph")
     assert "hidden_dim 64 against 16" in apart("MADDPG", "Graph")
@@ -313,11 +297,8 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     code, _ = run_sweep(out, "--report-only", "--results", str(path),
                         variants=["MADDPG", "RMADDPG"])
     text = path.read_text()
-    assert (
-        code == 0
-        and "old numbers" not in text
-        and text.endswith("## Reading\n\nWritten by hand.\n")
-    )
+    assert code == 0 and "old numbers" not in text
+    assert text.endswith("## Reading\n\nWritten by hand.\n")
     assert "from 1 of 2 planned runs" in text and not (out / "runs" / "rmaddpg__n3__s1").exists()
 
 

@@ -28,9 +28,8 @@ def test_shapes_and_dtypes(num_agents, num_envs):
     E, N = num_envs, num_agents
     assert obs.shape == (E, N, env.obs_dim) and obs.dtype == np.float32
     assert rewards.shape == (E, N) and rewards.dtype == np.float32
-    assert (
-        terminated.shape == truncated.shape == (E,) and terminated.dtype == truncated.dtype == bool
-    )
+    assert terminated.shape == truncated.shape == (E,)
+    assert terminated.dtype == truncated.dtype == bool
     expected = {"adj": ((E, N, N), bool), "pos": ((E, N, 3), np.float32),
                 "collisions": ((E,), np.int64), "detected": ((E, N), bool),
                 "at_goal": ((E, N), bool), "success": ((E,), bool)}
@@ -383,9 +382,8 @@ def test_min_cost_matching_greedy_beyond_exact_size_is_a_permutation():
 
 def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, monkeypatch):
     picture = tmp_path / "demo.png"
-    monkeypatch.setattr(
-        "sys.argv", ["env_wargame.py", "--episodes", "4", "--picture", str(picture)]
-    )
+    argv = ["env_wargame.py", "--episodes", "4", "--picture", str(picture)]
+    monkeypatch.setattr("sys.argv", argv)
     env_wargame._main()
     out = capsys.readouterr().out
     assert "oracle" in out and "random" in out and "env-steps/s" in out

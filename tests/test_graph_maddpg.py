@@ -70,11 +70,8 @@ def test_same_weights_act_for_3_and_9_uavs():
     actor, critic = networks()
     for n in (3, 9):
         obs = torch.randn(2, n, OBS)
-        assert actor(obs, graph["normalized_adjacency"](random_graph(2, n), "cpu"))[0].shape == (
-            2,
-            n,
-            ACT,
-        )
+        comm_graph = graph["normalized_adjacency"](random_graph(2, n), "cpu")
+        assert actor(obs, comm_graph)[0].shape == (2, n, ACT)
         assert critic(obs, torch.rand(2, n, ACT)).shape == (2, n)
 
 

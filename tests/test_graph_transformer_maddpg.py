@@ -152,9 +152,8 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
 )
 def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry_state, tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        run = run_for_globals(
-            "graph_transformer_maddpg", *TINY, flag, "--output-dir", str(tmp_path)
-        )
+        run = run_for_globals("graph_transformer_maddpg", *TINY, flag,
+                              "--output-dir", str(tmp_path))
     for name in ("actor", "critic"):
         # the run's own classes
         layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]

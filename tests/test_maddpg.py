@@ -88,10 +88,8 @@ def test_other_num_agents_checkpoint_is_refused(trained_run, tmp_path, capsys):
 
 
 def test_zero_shot_flag_is_refused(tmp_path, capsys):
-    assert (
-        run_in_process("maddpg", *TINY, "--eval-num-agents", "6", "--output-dir", str(tmp_path))
-        == 2
-    )
+    flags = [*TINY, "--eval-num-agents", "6", "--output-dir", str(tmp_path)]
+    assert run_in_process("maddpg", *flags) == 2
     assert "cannot evaluate on other UAV counts" in capsys.readouterr().err
 
 

@@ -34,13 +34,9 @@ def test_quick_start_script_exists():
 
 
 def test_no_python_line_is_longer_than_100_characters():
-    long = [
-        f"{path.relative_to(ROOT)}:{number}"
-        for path in sorted(ROOT.rglob("*.py"))
-        if ".venv" not in path.parts
-        for number, line in enumerate(path.read_text().splitlines(), 1)
-        if len(line) > 100
-    ]
+    long = [f"{path.relative_to(ROOT)}:{number}" for path in sorted(ROOT.rglob("*.py"))
+            if ".venv" not in path.parts
+            for number, line in enumerate(path.read_text().splitlines(), 1) if len(line) > 100]
     assert not long, long
 
 

@@ -29,9 +29,8 @@ def finished(tmp_path_factory):
 def test_stored_states_have_the_buffer_layout(finished):
     buffer, args = finished["buffer"], finished["args"]
     for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h"):
-        assert (
-            buffer[key].shape == (args.buffer_size, N, HIDDEN) and buffer[key].dtype == np.float32
-        )
+        assert buffer[key].shape == (args.buffer_size, N, HIDDEN)
+        assert buffer[key].dtype == np.float32
 
 
 def test_states_reset_to_zero_at_every_episode_start(finished):

@@ -67,12 +67,8 @@ def test_help_lists_every_field_with_its_docstring(algorithm, capsys):
     docs = field_docstrings(algorithm)
     assert run_in_process(algorithm, "--help") == 0  # a literal % in a docstring would break it
     text = "".join(capsys.readouterr().out.split())  # argparse rewraps the lines
-    assert docs.keys() == {
-        f.name
-        for f in dataclasses.fields(
-            runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["Args"]
-        )
-    }
+    args = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")["Args"]
+    assert docs.keys() == {f.name for f in dataclasses.fields(args)}
     for name, doc in docs.items():
         assert f"--{name.replace('_', '-')}" in text and "".join(doc.split()) in text, name
 
@@ -88,9 +84,10 @@ def test_same_seed_same_progress(algorithm, trained_run, tmp_path):
     assert run_in_process(algorithm, *TINY, "--output-dir", str(tmp_path)) == 0
     first, second = read_progress(trained_run(algorithm)), read_progress(only_run_dir(tmp_path))
     clock = {"sps", "wall_time"}
-    assert [{k: v for k, v in r.items() if k not in clock} for r in first] == [
-        {k: v for k, v in r.items() if k not in clock} for r in second
-    ]
+    def learned(rows):
+        return [{k: v for k, v in row.items() if k not in clock} for row in rows]
+
+    assert learned(first) == learned(second)
 
 
 def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tmp_path):
@@ -232,11 +229,8 @@ def test_a_diverging_run_stops_with_one_sentence_and_keeps_its_log(tmp_path):
 def test_checkpoint_of_another_variant_is_refused(algorithm, tmp_path, capsys):
     other = "graph_maddpg" if algorithm != "graph_maddpg" else "maddpg"
     path = fake_checkpoint(tmp_path / "other.pt", other)
-    assert (
-        run_in_process(algorithm, "--eval-only", "--checkpoint", path, "--output-dir",
-                       str(tmp_path / "o"))
-        == 2
-    )
+    flags = ["--eval-only", "--checkpoint", path, "--output-dir", str(tmp_path / "o")]
+    assert run_in_process(algorithm, *flags) == 2
     assert f"was trained by {other}.py, not {algorithm}.py" in capsys.readouterr().err
 
 
@@ -271,9 +265,8 @@ def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(
     assert run_in_process("maddpg", *load, str(path), "--output-dir", str(tmp_path / "out")) == 2
     err = capsys.readouterr().err
     assert not marker.exists() and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert (
-        "cannot read checkpoint" if contents == "code" else "is not a checkpoint written by"
-    ) in err
+    expected = "cannot read checkpoint" if contents == "code" else "is not a checkpoint written by"
+    assert expected in err
 
 
 def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_path, capsys):
@@ -388,10 +381,8 @@ def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_p
         return reset(self, *args, **kwargs)
 
     monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal_inside_a_callback)
-    assert (
-        run_in_process("maddpg", *TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path))
-        == 130
-    )
+    flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
+    assert run_in_process("maddpg", *flags) == 130
     # it finished the episode, no more
     assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 3
     # and gave the handlers back before it exited
