@@ -93,7 +93,7 @@ class WargameEnv:
                  goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
                  z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
                  radar_range_high=0.7, detect_penalty=0.1, reward="eq10", beta=None,
-                 collision_price=8.5, cover_bonus=1.0, dt=0.1, substeps=None):
+                 collision_price=2.0, cover_bonus=1.0, dt=0.1, substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
