@@ -201,32 +201,9 @@ def make_policy(actor, device):
     return act_fn
 
 
-# TRY NOT TO MODIFY: the command line and checkpoints
+# TRY NOT TO MODIFY: the command line
 def fail(message):  # bad input ends the script with one sentence, never a traceback
-    print(f"{VARIANT}.py: error: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
-def requirement(name, kind, value):
-    """What an Args field must hold, or None when `value` does (`not ... >=` also catches NaN)."""
-    if kind is bool:
-        return None if type(value) is bool else "true or false"
-    if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
-        plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
-        return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
-    if kind is str and name == "reward":
-        return None if value in env_wargame.REWARDS else f"one of {', '.join(env_wargame.REWARDS)}"
-    if kind is str:
-        return None if type(value) is str else "a string"
-    if kind == tuple[int, ...]:
-        plain = type(value) is tuple and all(type(n) is int and n >= 1 for n in value)
-        return None if plain else "positive integers"
-    if kind is int and name == "seed":  # what numpy and torch both take
-        return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
-    if kind is int:
-        return None if type(value) is int and value >= 1 else "a positive integer"
-    number = type(value) in (int, float) and math.isfinite(value)
-    return None if number and value >= 0 else "a finite non-negative number"
+    training_run.refuse(VARIANT, message)
 
 
 def parse_args(argv=None):
@@ -246,10 +223,11 @@ def parse_args(argv=None):
         fail("--eval-only needs --checkpoint PATH")
     path = given.get("checkpoint") if given.get("eval_only") else given.get("init_from")
     # the checkpoint's arguments are the defaults of --eval-only and --init-from: a flag typed wins
-    saved = {k: v for k, v in load_checkpoint(path)["args"].items() if k in fields} if path else {}
+    saved = training_run.load_checkpoint(path, VARIANT)["args"] if path else {}
+    saved = {k: v for k, v in saved.items() if k in fields}
     args = Args(**(saved | given))
     for name, field in fields.items():  # a checkpoint's values too: its file may hold anything
-        need = requirement(name, field.type, getattr(args, name))
+        need = training_run.requirement(name, field.type, getattr(args, name))
         if need:
             whence = f" (the value in {path})" if name in saved and name not in given else ""
             fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)!r}{whence}")
@@ -261,47 +239,7 @@ def parse_args(argv=None):
     if not args.batch_size <= args.learning_starts <= args.buffer_size:
         fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
              f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
-    for name in ("tau", "noise_decay_fraction"):  # fractions that divide or mix: never 0
-        if not 0 < getattr(args, name) <= 1:
-            fail(f"--{name.replace('_', '-')} must be in (0, 1], got {getattr(args, name)}")
-    if not args.gamma <= 1:
-        fail(f"--gamma must be in [0, 1], got {args.gamma}")
     return args
-
-
-def load_checkpoint(path, models=None):
-    """A model.pt of this script: its args, and the state dicts loaded into `models` (networks,
-    optimizers) when given."""
-    if not os.path.isfile(path):
-        fail(f"checkpoint {path} does not exist")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
-    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
-        fail(f"cannot read checkpoint {path}: {error.__class__.__name__}")
-    done = saved.get("trained_for") if isinstance(saved, dict) else None  # episodes, steps, rounds
-    if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
-            and "num_agents" in saved["args"] and "variant" in saved
-            and isinstance(done, (list, tuple)) and len(done) == 3
-            and all(type(n) is int and n >= 0 for n in done)):
-        fail(f"{path} is not a checkpoint written by these scripts")
-    if saved["variant"] != VARIANT:
-        fail(f"{path} was trained by {saved['variant']}.py, not {VARIANT}.py: use that script")
-    try:
-        for name, model in (models or {}).items():
-            model.load_state_dict(saved[name])
-    except (KeyError, RuntimeError):
-        fail(f"{path} holds networks of another shape than these arguments build")
-    return saved
-
-
-def make_run_folder(args):
-    """A new <output_dir>/<exp_name>__<seed>__<time> with args.json, once every check has passed:
-    a refused command leaves nothing behind."""
-    try:
-        return training_run.make_folder(args.output_dir, args.exp_name, args.seed,
-                                        dataclasses.asdict(args))
-    except OSError as error:
-        fail(f"--output-dir {args.output_dir} cannot hold a run folder: {error.strerror or error}")
 
 
 if __name__ == "__main__":
@@ -327,15 +265,15 @@ if __name__ == "__main__":
 
     # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
     if args.eval_only:
-        load_checkpoint(args.checkpoint, models)
-        run_dir = make_run_folder(args)
+        training_run.load_checkpoint(args.checkpoint, VARIANT, models)
+        run_dir = training_run.make_run_folder(args, VARIANT)
         training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
         sys.exit(0)
 
     # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
     done_before = (0, 0, 0)  # episodes, env steps and update rounds of the run this one goes on
     if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
-        saved = load_checkpoint(args.init_from, models | optimizers)
+        saved = training_run.load_checkpoint(args.init_from, VARIANT, models | optimizers)
         for optimizer, lr in [(actor_optimizer, args.actor_lr), (critic_optimizer, args.critic_lr)]:
             optimizer.param_groups[0]["lr"] = lr  # the rate of this run, not the checkpoint's
         if saved["args"]["num_agents"] == N:  # go on where that run stopped
@@ -358,7 +296,7 @@ if __name__ == "__main__":
              f"this machine's {training_run.memory_bytes() / 2**30:.1f} GiB")
     buffer = {key: np.zeros((args.buffer_size, *s), dtype=t) for key, (s, t) in transition.items()}
     buffer_pos, buffer_filled = 0, 0
-    run_dir = make_run_folder(args)  # every check has passed: from here on the run writes
+    run_dir = training_run.make_run_folder(args, VARIANT)  # every check passed: from here it writes
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)

@@ -1,4 +1,5 @@
-"""What the four scripts share around training: a run's folder and what it writes there.
+"""What the four scripts share around training: the rules of their Args, their checkpoints, a run's
+folder and what it writes there.
 
 A run folder `<output_dir>/<exp_name>__<seed>__<time>` receives args.json, progress.csv (a row per
 batch of episodes, with a progress bar beside it), learning_curve.png, model.pt, eval.json and the
@@ -8,12 +9,17 @@ the rules and the score in env_wargame.py.
 """
 
 import csv
+import dataclasses
 import json
+import math
 import os
+import re
 import signal
+import sys
 import time
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 import env_wargame
@@ -21,6 +27,76 @@ import env_wargame
 PROGRESS_COLUMNS = ["episode", "global_step", "team_return", "collisions", "detections", "success",
                     "critic_loss", "actor_loss", "sps", "wall_time"]
 """progress.csv's columns; return_agent_<i> of each UAV follow team_return"""
+
+
+def requirement(name, kind, value):
+    """What an Args field of the scripts must hold, or None when `value` does (`not ... >=` also
+    catches NaN): the command line's rules, the same for every script and for the values a
+    checkpoint brings."""
+    if kind is bool:
+        return None if type(value) is bool else "true or false"
+    if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
+        plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
+        return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
+    if kind is str and name == "reward":
+        return None if value in env_wargame.REWARDS else f"one of {', '.join(env_wargame.REWARDS)}"
+    if kind is str:
+        return None if type(value) is str else "a string"
+    if kind == tuple[int, ...]:
+        plain = type(value) is tuple and all(type(n) is int and n >= 1 for n in value)
+        return None if plain else "positive integers"
+    if kind is int and name == "seed":  # what numpy and torch both take
+        return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
+    if kind is int:
+        return None if type(value) is int and value >= 1 else "a positive integer"
+    if not (type(value) in (int, float) and math.isfinite(value) and value >= 0):
+        return "a finite non-negative number"
+    if name in ("tau", "noise_decay_fraction") and not 0 < value <= 1:  # they divide or mix
+        return "in (0, 1]"
+    return "in [0, 1]" if name == "gamma" and value > 1 else None
+
+
+def refuse(variant, message):
+    """Bad input ends a script with one sentence and exit status 2, never a traceback."""
+    print(f"{variant}.py: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def load_checkpoint(path, variant, models=None):
+    """A model.pt of this variant's script: its args, and the state dicts loaded into `models`
+    (networks, optimizers) when given. Anything else ends the script with one sentence."""
+    if not os.path.isfile(path):
+        refuse(variant, f"checkpoint {path} does not exist")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
+    except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
+        refuse(variant, f"cannot read checkpoint {path}: {error.__class__.__name__}")
+    done = saved.get("trained_for") if isinstance(saved, dict) else None  # episodes, steps, rounds
+    if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
+            and "num_agents" in saved["args"] and "variant" in saved
+            and isinstance(done, (list, tuple)) and len(done) == 3
+            and all(type(n) is int and n >= 0 for n in done)):
+        refuse(variant, f"{path} is not a checkpoint written by these scripts")
+    if saved["variant"] != variant:
+        refuse(variant, f"{path} was trained by {saved['variant']}.py, not {variant}.py: use "
+                        "that script")
+    try:
+        for name, model in (models or {}).items():
+            model.load_state_dict(saved[name])
+    except (KeyError, RuntimeError):
+        refuse(variant, f"{path} holds networks of another shape than these arguments build")
+    return saved
+
+
+def make_run_folder(args, variant):
+    """A new <output_dir>/<exp_name>__<seed>__<time> with args.json, made once every check has
+    passed, so that a refused command leaves nothing behind; a folder that cannot be made ends the
+    script with one sentence."""
+    try:
+        return make_folder(args.output_dir, args.exp_name, args.seed, dataclasses.asdict(args))
+    except OSError as error:
+        refuse(variant, f"--output-dir {args.output_dir} cannot hold a run folder: "
+                        f"{error.strerror or error}")
 
 
 def make_folder(output_dir, exp_name, seed, args):
