@@ -51,26 +51,31 @@ def load_records(path, report=True):
         return {}
     with open(path) as f:
         text = f.read()
+    def say(where, what):
+        if report:
+            print(f"{where}: {what}: its run counts as not recorded and runs again",
+                  file=sys.stderr)
+
     try:
-        lines = [(0, json.loads(text))]
-    except json.JSONDecodeError:  # find the lines at fault, keep the others
-        lines = list(enumerate(text.splitlines(), 1))
+        parts = [(path, json.loads(text))]  # the file whole, as save_records writes it
+    except json.JSONDecodeError:  # a run per line: keep the lines that parse, name the others
+        parts = []
+        for number, line in enumerate(text.splitlines(), 1):
+            if line.strip() in ("{", "}", ""):
+                continue
+            try:
+                parts.append((f"{path}, line {number}",
+                              json.loads("{" + line.strip().rstrip(",") + "}")))
+            except json.JSONDecodeError as error:
+                say(f"{path}, line {number}", f"not a record ({error.msg})")
     records = {}
-    for number, line in lines:
-        where = f"{path}, line {number}" if number else path
-        try:
-            parsed = line if number == 0 else json.loads("{" + line.strip().rstrip(",") + "}")
-        except json.JSONDecodeError as error:
-            if report and line.strip() not in ("{", "}", ""):
-                print(f"{where}: not a record ({error.msg}): its run counts as not recorded and "
-                      "runs again", file=sys.stderr)
-            continue
-        for name, record in parsed.items():
+    for where, part in parts:
+        for name, record in (part.items() if isinstance(part, dict) else []):
             if isinstance(record, dict) and RECORD_FIELDS <= record.keys():
                 records[name] = record
-            elif report:
-                print(f"{where}: the record of {name} lacks a field of "
-                      f"{', '.join(sorted(RECORD_FIELDS))}: it runs again", file=sys.stderr)
+            else:
+                say(where, f"the record of {name} lacks a field of "
+                           f"{', '.join(sorted(RECORD_FIELDS))}")
     return records
 
 
