@@ -32,6 +32,13 @@ per colliding pair. Eq. (10) above makes a collision cost N times the diagonal
 and pays nothing for being on a target, so on many UAVs it asks them to stop
 short of their targets.
 
+`target_report_every=k` makes memory matter: the targets are reported to the
+UAVs only every k steps (a reconnaissance update, steps 0, k, 2k, ...); in
+between their observation slots are empty, so a UAV must carry where they
+were. The default, 1, reports them every step: the state is then close to
+Markov and a memory has nothing to carry. The oracle still sees every target
+(a full-information bar).
+
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
 3 nearest targets, the 2 nearest teammates and radars, zero-padded with a mask),
@@ -93,15 +100,17 @@ class WargameEnv:
                  goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
                  z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
                  radar_range_high=0.7, detect_penalty=0.1, reward="eq10", beta=None,
-                 collision_price=2.0, cover_bonus=1.0, dt=0.1, substeps=None):
+                 collision_price=2.0, cover_bonus=1.0, target_report_every=1, dt=0.1,
+                 substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
             # substeps 30% of head-on crossings went through; tests/test_env.py has the probe)
             substeps = math.ceil(2 * max_speed * dt / (uav_radius / 2))
         positive = dict(num_agents=num_agents, num_envs=num_envs, max_steps=max_steps,
-                      k_targets=k_targets, k_mates=k_mates, k_radars=k_radars,
-                      comm_neighbours=comm_neighbours, substeps=substeps)
+                        k_targets=k_targets, k_mates=k_mates, k_radars=k_radars,
+                        comm_neighbours=comm_neighbours, target_report_every=target_report_every,
+                        substeps=substeps)
         for name, value in positive.items():
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -130,6 +139,7 @@ class WargameEnv:
         # distance sum
         self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
         self.reward, self.collision_price, self.cover_bonus = reward, collision_price, cover_bonus
+        self.target_report_every = target_report_every
         self._distance_scale = math.sqrt(num_agents / 3)  # the arena's growth: 1 at N = 3
         # self (x, y, z, vx, vy) + k targets (dx, dy, present)
         #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
@@ -353,6 +363,8 @@ class WargameEnv:
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
         radars = self._nearest(to_radar, m["radar_dist"], in_range, self.k_radars)
+        if self._t % self.target_report_every:  # no reconnaissance report this step: empty slots
+            targets = np.zeros_like(targets)
         parts = [own, targets.reshape(E, N, -1), mates.reshape(E, N, -1), radars.reshape(E, N, -1)]
         return np.concatenate(parts, axis=-1).astype(np.float32)
 

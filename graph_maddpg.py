@@ -61,6 +61,8 @@ class Args:
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     reward: str = "eq10"
     """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
+    target_report_every: int = 1
+    """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 80_000
     """training episodes over all env copies (the paper: 25,000; here 2M env steps, 15 CPU min)"""
@@ -225,7 +227,8 @@ if __name__ == "__main__":
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
-                                 seed=args.seed, reward=args.reward)
+                                 seed=args.seed, reward=args.reward,
+                                 target_report_every=args.target_report_every)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers

@@ -200,7 +200,8 @@ def evaluate(run_dir, policy_factory, args, variant):
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,
-                                                  reward=args.reward)
+                                                  reward=args.reward,
+                                                  target_report_every=args.target_report_every)
         name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
         pictures = [name + ".png"] + [name + ".gif"] * (args.capture_gif and n == args.num_agents)
         for path in pictures:

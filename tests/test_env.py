@@ -129,6 +129,7 @@ def test_bad_actions_raise_a_clear_error(bad, message):
      ({"max_steps": 2.5}, "max_steps must be a positive integer"),
      ({"num_radars": -1}, "num_radars must be a non-negative integer"),
      ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
+     ({"target_report_every": 0}, "target_report_every must be a positive integer"),
      ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max")],
 )
 def test_bad_construction_raises_a_clear_error(kwargs, message):
@@ -444,3 +445,23 @@ def test_the_coverage_rewards_prices_do_not_grow_with_n():
 def test_an_unknown_reward_is_refused():
     with pytest.raises(ValueError, match="reward must be one of eq10, coverage"):
         WargameEnv(reward="points")
+
+
+def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
+    """With target_report_every=3 the target slots are empty at steps 1, 2, 4, 5, ... and full at
+    0, 3, 6; the rest of the observation, the rewards and the flight are the default world's."""
+    envs = [WargameEnv(num_agents=3, num_envs=4, seed=2, target_report_every=k) for k in (1, 3)]
+    targets = slice(5, 5 + 3 * envs[0].k_targets)
+    rest = np.ones(envs[0].obs_dim, dtype=bool)
+    rest[targets] = False
+    (always, _), (reported, _) = (env.reset() for env in envs)
+    for t in range(8):
+        assert (reported[..., rest] == always[..., rest]).all()
+        if t % 3:
+            assert (reported[..., targets] == 0).all(), t
+        else:
+            assert (reported[..., targets] == always[..., targets]).all(), t
+            assert (always[..., targets] != 0).any()
+        actions = random_actions(envs[0], seed=t)
+        (always, r_always, *_), (reported, r_reported, *_) = (env.step(actions) for env in envs)
+        assert (r_always == r_reported).all()

@@ -128,11 +128,13 @@ def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
     assert torch.allclose(state, torch.ones_like(state)) and actions.grad.abs().sum() > 1e-2
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
+@pytest.fixture(scope="module", params=[1, 4], ids=["targets every step", "every 4 steps"])
+def finished(request, tmp_path_factory):
+    """A tiny run on the default world and on one where memory matters (--target-report-every)."""
     out = tmp_path_factory.mktemp("gt")
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        return run_for_globals("graph_transformer_maddpg", *TINY, "--output-dir", str(out))
+        return run_for_globals("graph_transformer_maddpg", *TINY, "--target-report-every",
+                               str(request.param), "--output-dir", str(out))
 
 
 def test_states_reset_at_every_episode_start_and_carry_within(finished):

@@ -16,13 +16,14 @@ rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  #
 N, OBS, ACT, HIDDEN = 3, WargameEnv().obs_dim, 3, 16
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
+@pytest.fixture(scope="module", params=[1, 4], ids=["targets every step", "every 4 steps"])
+def finished(request, tmp_path_factory):
     """The globals of a tiny training run: its buffer holds every transition (TINY never wraps the
-    ring)."""
+    ring); on the default world and on one where memory matters (--target-report-every)."""
     out = tmp_path_factory.mktemp("rmaddpg")
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        return run_for_globals("rmaddpg", *TINY, "--hidden-dim", str(HIDDEN), "--output-dir",
+        return run_for_globals("rmaddpg", *TINY, "--hidden-dim", str(HIDDEN),
+                               "--target-report-every", str(request.param), "--output-dir",
                                str(out))
 
 

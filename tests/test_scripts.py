@@ -15,10 +15,12 @@ import sys
 import time
 
 import cffi
+import numpy as np
 import pytest
 import torch
 
-from conftest import ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_in_process, run_subprocess
+from conftest import (ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_for_globals,
+                      run_in_process, run_subprocess)
 import training_run
 from env_wargame import WargameEnv
 
@@ -97,16 +99,35 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
     assert code == 0
     again = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     original = read_json(os.path.join(run_dir, "eval.json"))
-    for key in (
-        "team_return",
-        "normalized_score",
-        "success_rate",
-        "return_per_agent",
-        "collisions",
-    ):
+    for key in ("team_return", "normalized_score", "success_rate", "return_per_agent",
+                "collisions"):
         assert again[key] == original[key], key
     # nothing was trained
     assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))
+
+
+def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path):
+    """--target-report-every 4: the stored observations hold targets at steps 0, 4, 8, ... of each
+    episode only, and the evaluation (kept in the checkpoint's args) sees that world too."""
+    trained = tmp_path / "trained"
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        found = run_for_globals(algorithm, *TINY, "--target-report-every", "4", "--output-dir",
+                                str(trained))
+    args, filled = found["args"], found["buffer_filled"]
+    step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
+    k = WargameEnv().k_targets
+    targets = found["buffer"]["obs"][:filled, :, 5:5 + 3 * k]  # [transition, N, 3 k]
+    assert (targets[step_in_episode % 4 != 0] == 0).all()
+    assert (targets[step_in_episode % 4 == 0] != 0).any(axis=(1, 2)).all()
+    model, scores = os.path.join(only_run_dir(trained), "model.pt"), []
+    for flags in ([], ["--target-report-every", "1"]):
+        out = tmp_path / f"eval{len(flags)}"
+        with contextlib.redirect_stdout(open(os.devnull, "w")):
+            assert run_in_process(algorithm, "--eval-only", "--checkpoint", model, *flags,
+                                  "--output-dir", str(out)) == 0
+        scores.append(read_json(os.path.join(only_run_dir(out), "eval.json"))["team_return"])
+    trained_score = read_json(os.path.join(only_run_dir(trained), "eval.json"))["team_return"]
+    assert scores[0] == trained_score != scores[1]
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
