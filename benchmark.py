@@ -12,6 +12,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --print-sbatch > sweep.sbatch  # a Slurm array job, then --report-only
     python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
+    python benchmark.py --memory-probe                 # what a policy without memory can do
 
 At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
@@ -29,7 +30,7 @@ import argparse
 import os
 import sys
 
-from benchmarking import cost, report, rows, sweep, tables
+from benchmarking import cost, memory, report, rows, sweep, tables
 
 
 def fail(message):
@@ -78,6 +79,9 @@ def parse_args(argv):
     add("--update-cost", action="store_true",
         help="train nothing: time one update round and acting alone for each script at each "
              "--num-agents, one after the other, and print the table")
+    add("--memory-probe", action="store_true",
+        help="train nothing: scripted policies without memory against the oracle where the "
+             "targets are reported every k steps (--target-report-every), and print the table")
     add("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     args = parser.parse_args(argv)
     if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
@@ -91,6 +95,9 @@ def main(argv=None):
     plan = rows.plan(args.variants, args.seeds, args.num_agents, args.seeds_at_scale)
     if args.update_cost:
         print(cost.cost_table(args))
+        return 0
+    if args.memory_probe:
+        print(memory.probe_table())
         return 0
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)

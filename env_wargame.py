@@ -404,7 +404,7 @@ class WargameEnv:
         if self.assigned_goals:
             goal = self.targets
         else:
-            match = _min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
+            match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
             goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
@@ -435,7 +435,7 @@ def _permutations(n):
     return np.array(list(itertools.permutations(range(n))))
 
 
-def _min_cost_matching(cost):
+def min_cost_matching(cost):
     """cost [E, N, T] (T == N) -> [E, N] column for each row, minimising the total cost."""
     E, N, _ = cost.shape
     rows = np.arange(N)

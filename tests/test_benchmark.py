@@ -15,7 +15,7 @@ import sys
 import pytest
 
 import benchmark
-from benchmarking import claims, cost, report, rows, sweep
+from benchmarking import claims, cost, memory, report, rows, sweep
 from conftest import ROOT
 
 ROWS = ["MADDPG", "GT on critic and actor"]
@@ -338,3 +338,24 @@ def test_the_slurm_array_job_runs_a_task_each_and_the_report_collects_them(tmp_p
     assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 2
     code, printed = run_sweep(tmp_path, "--report-only", variants=["MADDPG"])
     assert code == 0 and "| MADDPG |" in printed
+
+
+def test_memory_probe_measures_what_velocity_alone_can_carry():
+    """With targets in every observation a memoryless policy is the oracle; reported once in 100
+    steps, coasting or holding its velocity covers no episode's targets while the oracle (every
+    target seen) covers every one, and speed as memory lies between on score."""
+    text = memory.probe_table(episodes=8, report_every=(1, 100))
+    cells = {line.split(" | ")[0][2:]: [c.split(" / ") for c in line.strip(" |").split(" | ")[1:]]
+             for line in text.splitlines()[2:]}
+    (oracle, coast, hold, speed), (oracle_100, coast_100, hold_100, speed_100) = cells.values()
+    assert list(cells) == ["k = 1", "k = 100"]
+    assert oracle == coast == hold == ["1.00", "1.000"] and speed[0] == "1.00"
+    assert oracle_100 == ["1.00", "1.000"] and coast_100[0] == hold_100[0] == "0.00"
+    assert float(hold_100[1]) < float(coast_100[1]) < float(speed_100[1]) < 1.0
+
+
+def test_memory_probe_is_a_flag(capsys, monkeypatch):
+    probe = memory.probe_table
+    monkeypatch.setattr(memory, "probe_table", lambda: probe(episodes=2, report_every=(10,)))
+    assert benchmark.main(["--memory-probe"]) == 0
+    assert "| k = 10 |" in capsys.readouterr().out

@@ -372,11 +372,11 @@ def test_render_episode_writes_a_picture(tmp_path, suffix):
     assert magic == (b"\x89PNG" if suffix == "png" else b"GIF8")
 
 
-def test_min_cost_matching_greedy_beyond_exact_size_is_a_permutation():
+def testmin_cost_matching_greedy_beyond_exact_size_is_a_permutation():
     cost = np.random.default_rng(0).uniform(size=(5, 9, 9))
-    match = env_wargame._min_cost_matching(cost)
+    match = env_wargame.min_cost_matching(cost)
     assert (np.sort(match, axis=1) == np.arange(9)).all()
-    exact = env_wargame._min_cost_matching(cost[:, :5, :5])
+    exact = env_wargame.min_cost_matching(cost[:, :5, :5])
     brute = min(env_wargame._permutations(5), key=lambda p: cost[0, np.arange(5), p].sum())
     assert (exact[0] == brute).all()
 
