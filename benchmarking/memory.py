@@ -46,7 +46,7 @@ def probe_table(num_agents=3, episodes=100, max_steps=100, report_every=REPORT_E
     base = env_wargame.baselines(num_agents, episodes=episodes, max_steps=max_steps,
                                  **env_kwargs)
     kinds = ("oracle", "coast", "hold", "speed")
-    lines = [f"| targets reported every k steps, N = {num_agents} | "
+    lines = [f"| targets reported every k steps (N = {num_agents}): success / score | "
              "oracle (sees every target) | memoryless: coast | hold velocity | speed as memory |",
              "|---|---|---|---|---|"]
     for k in report_every:
