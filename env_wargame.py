@@ -32,12 +32,11 @@ per colliding pair. Eq. (10) above makes a collision cost N times the diagonal
 and pays nothing for being on a target, so on many UAVs it asks them to stop
 short of their targets.
 
-`target_report_every=k` makes memory matter: the targets are reported to the
-UAVs only every k steps (a reconnaissance update, steps 0, k, 2k, ...); in
-between their observation slots are empty, so a UAV must carry where they
-were. The default, 1, reports them every step: the state is then close to
-Markov and a memory has nothing to carry. The oracle still sees every target
-(a full-information bar).
+`share_covered=True` flags in each target slot a target that a nearer teammate
+covers and lists such targets last, so a UAV sees the targets left. With
+`target_report_every=k` the targets reach the observations only every k steps
+(a reconnaissance update): a UAV must remember them, and the oracle, which
+sees them all, is a full-information bar.
 
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
@@ -100,8 +99,8 @@ class WargameEnv:
                  goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
                  z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
                  radar_range_high=0.7, detect_penalty=0.1, reward="eq10", beta=None,
-                 collision_price=2.0, cover_bonus=1.0, target_report_every=1, dt=0.1,
-                 substeps=None):
+                 collision_price=2.0, cover_bonus=1.0, share_covered=False,
+                 target_report_every=1, dt=0.1, substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
@@ -137,13 +136,14 @@ class WargameEnv:
         self.detect_penalty, self.dt, self.substeps = detect_penalty, dt, substeps
         # colliding must never pay better than any outcome without one: beta >= the largest
         # distance sum
-        self.beta = num_agents * 2 * math.sqrt(2) * self.arena_half if beta is None else beta
+        self._diagonal = 2 * math.sqrt(2) * self.arena_half
+        self.beta = num_agents * self._diagonal if beta is None else beta
         self.reward, self.collision_price, self.cover_bonus = reward, collision_price, cover_bonus
-        self.target_report_every = target_report_every
+        self.share_covered, self.target_report_every = share_covered, target_report_every
         self._distance_scale = math.sqrt(num_agents / 3)  # the arena's growth: 1 at N = 3
-        # self (x, y, z, vx, vy) + k targets (dx, dy, present)
+        # self (x, y, z, vx, vy) + k targets (dx, dy, [a nearer teammate covers it,] present)
         #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
-        self.obs_dim = 5 + 3 * k_targets + 4 * k_mates + 4 * k_radars
+        self.obs_dim = 5 + (3 + share_covered) * k_targets + 4 * k_mates + 4 * k_radars
         self._agent_index = np.arange(num_agents)
         self._env_grid = np.arange(num_envs)[:, None, None]
         self._agent_grid = np.arange(num_agents)[None, :, None]
@@ -356,9 +356,18 @@ class WargameEnv:
             targets = self._nearest(self.targets[:, :, None] - self.xy[:, :, None],
                                     m["own_target_dist"][..., None],
                                     np.ones((E, N, 1), dtype=bool), self.k_targets)
+        elif self.share_covered:  # targets a nearer teammate covers go last, flagged
+            covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
+            nearer = m["target_dist"][:, None] < m["target_dist"][:, :, None]  # [E, i, j, target]
+            taken = (covering[:, None] & nearer).any(axis=2)  # [E, i, target]: such a j is on it
+            targets = self._nearest(np.concatenate([m["to_target"], taken[..., None]], axis=-1),
+                                    m["target_dist"] + 2 * self._diagonal * taken,
+                                    np.ones((E, N, N), dtype=bool), self.k_targets)
         else:
             targets = self._nearest(m["to_target"], m["target_dist"],
                                     np.ones((E, N, N), dtype=bool), self.k_targets)
+        if self.share_covered and self.assigned_goals:  # the own target is never another's
+            targets = np.insert(targets, 2, 0.0, axis=-1)
         mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self, self.k_mates)
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
@@ -553,14 +562,14 @@ def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=Fals
     base = baselines(num_agents, episodes=episodes, max_steps=max_steps, **env_kwargs)
     stats["normalized_score"] = float(normalized_score(stats["team_return"], base))
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
-    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps)
+    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps, **env_kwargs)
     return stats, result["frames"]
 
 
-def decision_ms(act_fn, num_agents, steps):
+def decision_ms(act_fn, num_agents, steps, **env_kwargs):
     """Mean wall time of one decision for all UAVs of one env (a batch of one), as in the paper's
     Table 1."""
-    env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps)
+    env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps, **env_kwargs)
     timings = []
 
     def timed(obs, info):

@@ -61,6 +61,8 @@ class Args:
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     reward: str = "eq10"
     """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
+    share_covered: bool = False
+    """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -228,6 +230,7 @@ if __name__ == "__main__":
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
                                  seed=args.seed, reward=args.reward,
+                                 share_covered=args.share_covered,
                                  target_report_every=args.target_report_every)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 

@@ -201,6 +201,7 @@ def evaluate(run_dir, policy_factory, args, variant):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,
                                                   reward=args.reward,
+                                                  share_covered=args.share_covered,
                                                   target_report_every=args.target_report_every)
         name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
         pictures = [name + ".png"] + [name + ".gif"] * (args.capture_gif and n == args.num_agents)

@@ -465,3 +465,16 @@ def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
         actions = random_actions(envs[0], seed=t)
         (always, r_always, *_), (reported, r_reported, *_) = (env.step(actions) for env in envs)
         assert (r_always == r_reported).all()
+
+
+def test_share_covered_lists_a_target_a_nearer_teammate_covers_last_and_flags_it():
+    """UAVs 0 and 1 by target 0, UAV 0 nearer and inside the goal radius: UAV 1 sees target 0
+    last and flagged, UAV 0 sees it first and unflagged; the flag widens each target slot."""
+    env = quiet_env(num_agents=3, share_covered=True)
+    targets = [[[0.0, 0.0], [0.5, 0.5], [-0.5, 0.5]]]
+    obs, _ = env.place(xy=[[[0.05, 0.0], [0.12, 0.0], [-0.5, -0.6]]], targets=targets)
+    slots = obs[0, :, 5:5 + 4 * env.k_targets].reshape(3, env.k_targets, 4)  # dx, dy, taken, 1
+    assert env.obs_dim == WargameEnv().obs_dim + env.k_targets
+    assert slots[0, 0] == pytest.approx([-0.05, 0.0, 0.0, 1.0])
+    assert slots[1, -1] == pytest.approx([-0.12, 0.0, 1.0, 1.0])
+    assert (slots[1, :-1, 2] == 0).all() and (slots[..., 3] == 1).all()

@@ -130,6 +130,13 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
     assert scores[0] == trained_score != scores[1]
 
 
+def test_share_covered_widens_the_stored_observations(algorithm, tmp_path):
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        found = run_for_globals(algorithm, *TINY, "--share-covered", "--output-dir", str(tmp_path))
+    assert found["buffer"]["obs"].shape[-1] == WargameEnv(share_covered=True).obs_dim
+    assert read_json(os.path.join(only_run_dir(tmp_path), "args.json"))["share_covered"] is True
+
+
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
 def test_zero_shot_evaluation_round_trip(script, trained_run, tmp_path):
     checkpoint = os.path.join(trained_run(script), "model.pt")
