@@ -54,8 +54,10 @@ def probe_table(num_agents=3, episodes=100, max_steps=100, report_every=REPORT_E
                                      target_report_every=k, **env_kwargs)
         cells = []
         for kind in kinds:
-            act = (lambda obs, info: env.oracle_actions()) if kind == "oracle" else (
-                memoryless(env, kind))
+            def oracle(obs, info):
+                return env.oracle_actions()
+
+            act = oracle if kind == "oracle" else memoryless(env, kind)
             result = env_wargame.rollout(env, act, env_wargame.EVAL_SEED)
             score = env_wargame.normalized_score(result["team_return"].mean(), base)
             cells.append(f"{result['success'].mean():.2f} / {score:.3f}")
