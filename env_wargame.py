@@ -11,32 +11,28 @@ z of each UAV is integrated here in numpy: that is the ".5". Two UAVs only
 collide when their altitudes are close (a `pre_solve` callback rejects the
 contact otherwise), so a UAV can avoid a teammate by climbing over it.
 
-Task (default): cooperative coverage, the cooperative navigation of MADDPG's
-particle world. Any UAV may take any target. Reward, Eq. (10) of the paper,
-shared by all UAVs and read per target:
+Task: cooperative coverage, the cooperative navigation of MADDPG's particle
+world. Any UAV may take any target. The reward is shared by all UAVs and read
+per target; by default (`reward="coverage"`, the peers' way: MPE, InforMARL,
+EPC) each thing is priced on its own, the same at every N:
 
-    r = -beta                                  if any two UAVs collide this step
-    r = -sum_targets min_i |p_i - g_target|    otherwise (horizontal distance)
-    r -= detect_penalty * (number of UAVs a radar sees this step)
+    r = -sum_targets min_i |p_i - g_target| / sqrt(N / 3)   (horizontal distance)
+        + cover_bonus * (targets a UAV is within goal_radius of)
+        - collision_price * (colliding pairs) - detect_penalty * (UAVs a radar sees)
 
-beta defaults to the largest distance sum the arena allows (N times its
-diagonal), the smallest value for which colliding is never better than not
-colliding. A UAV touching no target adds nothing else; the scale is one world
-unit of distance per target per step. `assigned_goals=True` gives UAV i the
-target i instead (then E_c is the distance to the UAV's own target).
+`reward="eq10"` is Eq. (10) of the paper as printed: -beta in a step with any
+collision, else -sum_targets min_i |p_i - g_target|, the same detection term.
+beta defaults to N times the arena's diagonal, the smallest value for which
+colliding is never better than not colliding: a collision costs more as N grows
+and being on a target pays nothing, so on many UAVs Eq. (10) asks them to stop
+short of their targets. `assigned_goals=True` gives UAV i the target i instead.
 
-`reward="coverage"` prices each thing on its own, the same at every N (the
-peers' way: MPE, InforMARL, EPC): minus each target's distance in units of the
-3-UAV arena, plus `cover_bonus` per target a UAV is on, minus `collision_price`
-per colliding pair. Eq. (10) above makes a collision cost N times the diagonal
-and pays nothing for being on a target, so on many UAVs it asks them to stop
-short of their targets.
-
-`share_covered=True` flags in each target slot a target that a nearer teammate
-covers and lists such targets last, so a UAV sees the targets left. With
-`target_report_every=k` the targets reach the observations only every k steps
-(a reconnaissance update): a UAV must remember them, and the oracle, which
-sees them all, is a full-information bar.
+By default (`share_covered=True`) each target slot flags a target that a nearer
+teammate covers and lists such targets last, so a UAV sees the targets left.
+With `target_report_every=k` the targets reach the observations only every k
+steps (a reconnaissance update): a UAV must remember them; `info["full_obs"]` has
+them all, the state centralised critics may read in training, and the oracle,
+which sees every target, is a full-information bar.
 
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
 radars is the same at N = 3, 6 and 9. Observations use only nearby things (the
@@ -98,8 +94,8 @@ class WargameEnv:
                  sensor_range=1.0, k_targets=3, k_mates=2, k_radars=2, uav_radius=0.05,
                  goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
                  z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
-                 radar_range_high=0.7, detect_penalty=0.1, reward="eq10", beta=None,
-                 collision_price=2.0, cover_bonus=1.0, share_covered=False,
+                 radar_range_high=0.7, detect_penalty=0.1, reward="coverage", beta=None,
+                 collision_price=2.0, cover_bonus=1.0, share_covered=True,
                  target_report_every=1, dt=0.1, substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
@@ -191,7 +187,9 @@ class WargameEnv:
         self._build_space()
         self._collisions = np.zeros(self.num_envs, dtype=np.int64)
         m = self._measure()
-        return self._observe(m), self._info(m)
+        info = self._info(m)
+        obs, info["full_obs"] = self._observe(m)
+        return obs, info
 
     def step(self, actions):
         """Advance every copy by dt. actions: [num_envs, num_agents, 3] in [-1, 1] (clipped)."""
@@ -233,7 +231,8 @@ class WargameEnv:
         rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)  # shared by all
         terminated = np.zeros(E, dtype=bool)  # a time limit is not a terminal state
         truncated = np.full(E, self._t >= self.max_steps)
-        return self._observe(m), rewards, terminated, truncated, info
+        obs, info["full_obs"] = self._observe(m)
+        return obs, rewards, terminated, truncated, info
 
     def team_reward(self, coverage_cost, covered, collisions, detected):
         """The shared reward of each copy [E] from its distance sum, covered targets, colliding
@@ -341,14 +340,12 @@ class WargameEnv:
         else:
             covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
             at_goal, success = covering.any(axis=2), covering.any(axis=1).all(axis=-1)
-        return {"adj": adj,
-                "pos": np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32),
-                "collisions": self._collisions.copy(),
-                "detected": m["seen_by_radar"].any(axis=-1),
-                "at_goal": at_goal,
-                "success": success}
+        pos = np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32)
+        return {"adj": adj, "pos": pos, "collisions": self._collisions.copy(),
+                "detected": m["seen_by_radar"].any(axis=-1), "at_goal": at_goal, "success": success}
 
     def _observe(self, m):
+        """What each UAV sees [E, N, obs_dim], and the same with every target in (full_obs)."""
         E, N = self.num_envs, self.num_agents
         own = np.concatenate([self.xy / self.arena_half, m["height"][..., None],
                               self.vel / self.max_speed], axis=-1)
@@ -372,10 +369,13 @@ class WargameEnv:
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
         radars = self._nearest(to_radar, m["radar_dist"], in_range, self.k_radars)
-        if self._t % self.target_report_every:  # no reconnaissance report this step: empty slots
-            targets = np.zeros_like(targets)
         parts = [own, targets.reshape(E, N, -1), mates.reshape(E, N, -1), radars.reshape(E, N, -1)]
-        return np.concatenate(parts, axis=-1).astype(np.float32)
+        full = np.concatenate(parts, axis=-1).astype(np.float32)
+        if self._t % self.target_report_every == 0:
+            return full, full
+        seen = full.copy()  # no reconnaissance report this step: the target slots are empty
+        seen[..., 5:5 + targets[0, 0].size] = 0.0  # after the own 5: x, y, z, vx, vy
+        return seen, full
 
     def _nearest(self, offsets, dist, valid, k):
         """The k nearest valid entries, zero-padded: offsets [E, N, C, D] -> [E, N, k, D + 1],

@@ -59,9 +59,9 @@ class Args:
     """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
-    reward: str = "eq10"
-    """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
-    share_covered: bool = False
+    reward: str = "coverage"
+    """the reward trained on and scored: coverage (see env) or eq10 (the paper's, as printed)"""
+    share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
@@ -264,6 +264,8 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
+                  "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool)}  # the comm graph moves: both
 
@@ -314,6 +316,7 @@ if __name__ == "__main__":
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
                                "next_obs": next_obs, "terminated": terminated,
+                               "full_obs": info["full_obs"], "next_full_obs": next_info["full_obs"],
                                "adj": info["adj"], "next_adj": next_info["adj"]}.items():
                 buffer[key][slots] = value
             buffer_pos = (buffer_pos + E) % args.buffer_size
@@ -330,10 +333,10 @@ if __name__ == "__main__":
                 with torch.no_grad():  # obs [batch, N, obs_dim], actions [batch, N, act_dim]
                     next_graph = normalized_adjacency(batch["next_adj"], device)  # [batch, N, N]
                     next_actions, _ = target_actor(batch["next_obs"], next_graph)  # a'_j, every j
-                    next_q = target_critic(batch["next_obs"], next_actions)  # [batch, N]
+                    next_q = target_critic(batch["next_full_obs"], next_actions)  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q = critic(batch["obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N) of each i
+                q = critic(batch["full_obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N)
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -342,7 +345,8 @@ if __name__ == "__main__":
 
                 comm_graph = normalized_adjacency(batch["adj"], device)  # [batch, N, N]
                 new_actions, pre_tanh = actor(batch["obs"], comm_graph)  # [batch, N, act_dim]
-                q_new = critic.q_own_action(batch["obs"], batch["actions"], new_actions)  # Eq. (8)
+                q_new = critic.q_own_action(batch["full_obs"], batch["actions"],
+                                            new_actions)  # Eq. (8)
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                 actor_optimizer.zero_grad()

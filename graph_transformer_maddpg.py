@@ -59,9 +59,9 @@ class Args:
     """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
-    reward: str = "eq10"
-    """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
-    share_covered: bool = False
+    reward: str = "coverage"
+    """the reward trained on and scored: coverage (see env) or eq10 (the paper's, as printed)"""
+    share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
@@ -340,6 +340,8 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
+                  "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
                   "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
@@ -386,10 +388,11 @@ if __name__ == "__main__":
             with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
                 pos_t = torch.as_tensor(info["pos"], device=device)
+                full_obs_t = torch.as_tensor(info["full_obs"], device=device)
                 h_next = {"actor": actor_h}
-                _, h_next["critic"] = critic(obs_t, actions_t, pos_t, h["critic"])
+                _, h_next["critic"] = critic(full_obs_t, actions_t, pos_t, h["critic"])
                 _, _, h_next["target_actor"] = target_actor(obs_t, comm_graph, h["target_actor"])
-                _, h_next["target_critic"] = target_critic(obs_t, actions_t, pos_t,
+                _, h_next["target_critic"] = target_critic(full_obs_t, actions_t, pos_t,
                                                            h["target_critic"])
 
             # TRY NOT TO MODIFY: step the world and count the episode
@@ -406,6 +409,7 @@ if __name__ == "__main__":
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
                                "next_obs": next_obs, "terminated": terminated,
+                               "full_obs": info["full_obs"], "next_full_obs": next_info["full_obs"],
                                "adj": info["adj"], "next_adj": next_info["adj"],
                                "pos": info["pos"], "next_pos": next_info["pos"]}.items():
                 buffer[key][slots] = value
@@ -431,11 +435,11 @@ if __name__ == "__main__":
                     next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
                     next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
                                                       batch["next_target_actor_h"])  # a'_j, all j
-                    next_q, _ = target_critic(batch["next_obs"], next_actions, batch["next_pos"],
-                                              batch["next_target_critic_h"])  # [batch, N]
+                    next_q, _ = target_critic(batch["next_full_obs"], next_actions,
+                                              batch["next_pos"], batch["next_target_critic_h"])
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q, _ = critic(batch["obs"], batch["actions"], batch["pos"],
+                q, _ = critic(batch["full_obs"], batch["actions"], batch["pos"],
                               batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N) of each i
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
@@ -447,9 +451,10 @@ if __name__ == "__main__":
                 new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph,
                                                  batch["actor_h"])  # [batch, N, act_dim]
                 if args.centralised_gradient:  # every a_j from the current actor: one critic call
-                    q_new, _ = critic(batch["obs"], new_actions, batch["pos"], batch["critic_h"])
+                    q_new, _ = critic(batch["full_obs"], new_actions, batch["pos"],
+                                      batch["critic_h"])
                 else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
-                    q_new, _ = critic.q_own_action(batch["obs"], batch["actions"], new_actions,
+                    q_new, _ = critic.q_own_action(batch["full_obs"], batch["actions"], new_actions,
                                                    batch["pos"], batch["critic_h"])
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()

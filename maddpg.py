@@ -59,9 +59,9 @@ class Args:
     """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
-    reward: str = "eq10"
-    """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
-    share_covered: bool = False
+    reward: str = "coverage"
+    """the reward trained on and scored: coverage (see env) or eq10 (the paper's, as printed)"""
+    share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
@@ -264,6 +264,8 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
+                  "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32)}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
@@ -312,7 +314,9 @@ if __name__ == "__main__":
             # ALGO LOGIC: store (o, a, r, o') of every copy; a time limit is no termination
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
-                               "next_obs": next_obs, "terminated": terminated}.items():
+                               "next_obs": next_obs, "terminated": terminated,
+                               "full_obs": info["full_obs"],
+                               "next_full_obs": next_info["full_obs"]}.items():
                 buffer[key][slots] = value
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
@@ -327,10 +331,10 @@ if __name__ == "__main__":
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
                 with torch.no_grad():  # obs [batch, N, obs_dim], actions [batch, N, act_dim]
                     next_actions, _ = target_actor(batch["next_obs"])  # a'_j = mu'_j(o'_j), all j
-                    next_q = target_critic(batch["next_obs"], next_actions)  # [batch, N]
+                    next_q = target_critic(batch["next_full_obs"], next_actions)  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q = critic(batch["obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N) of each i
+                q = critic(batch["full_obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N)
                 critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -338,7 +342,8 @@ if __name__ == "__main__":
                 critic_optimizer.step()
 
                 new_actions, pre_tanh = actor(batch["obs"])  # [batch, N, act_dim]
-                q_new = critic.q_own_action(batch["obs"], batch["actions"], new_actions)  # Eq. (8)
+                q_new = critic.q_own_action(batch["full_obs"], batch["actions"],
+                                            new_actions)  # Eq. (8)
                 actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
                 actor_optimizer.zero_grad()

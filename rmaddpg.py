@@ -60,9 +60,9 @@ class Args:
     """a model.pt to train on from (any N for graph variants); of this N, it resumes that run"""
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
-    reward: str = "eq10"
-    """the reward trained on and scored: eq10 (the paper's, as printed) or coverage (see env)"""
-    share_covered: bool = False
+    reward: str = "coverage"
+    """the reward trained on and scored: coverage (see env) or eq10 (the paper's, as printed)"""
+    share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
@@ -289,6 +289,8 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
+                  "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
+                  "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
                      for key in ("actor_h", "critic_h", "next_target_actor_h",
@@ -331,10 +333,12 @@ if __name__ == "__main__":
             # did: the update starts from these stored states (the targets' from their next ones)
             with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
+                full_obs_t = torch.as_tensor(info["full_obs"], device=device)
                 h_next = {"actor": actor_h}
-                _, h_next["critic"] = critic(obs_t, actions_t, h["critic"])
+                _, h_next["critic"] = critic(full_obs_t, actions_t, h["critic"])
                 _, _, h_next["target_actor"] = target_actor(obs_t, h["target_actor"])
-                _, h_next["target_critic"] = target_critic(obs_t, actions_t, h["target_critic"])
+                _, h_next["target_critic"] = target_critic(full_obs_t, actions_t,
+                                                           h["target_critic"])
 
             # TRY NOT TO MODIFY: step the world and count the episode
             if not np.isfinite(actions).all():  # the actor diverged: the row below stops the run
@@ -349,7 +353,9 @@ if __name__ == "__main__":
             # ALGO LOGIC: store (o, a, r, o') of every copy; a time limit is no termination
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
-                               "next_obs": next_obs, "terminated": terminated}.items():
+                               "next_obs": next_obs, "terminated": terminated,
+                               "full_obs": info["full_obs"],
+                               "next_full_obs": next_info["full_obs"]}.items():
                 buffer[key][slots] = value
             for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
                                "next_target_actor_h": h_next["target_actor"],  # the targets' next
@@ -372,11 +378,12 @@ if __name__ == "__main__":
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
                                                       batch["next_target_actor_h"])  # a'_j, all j
-                    next_q, _ = target_critic(batch["next_obs"], next_actions,
+                    next_q, _ = target_critic(batch["next_full_obs"], next_actions,
                                               batch["next_target_critic_h"])  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q, _ = critic(batch["obs"], batch["actions"], batch["critic_h"])  # Q_i(x, p_i, a)
+                q, _ = critic(batch["full_obs"], batch["actions"],
+                              batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N)
                 critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -384,7 +391,7 @@ if __name__ == "__main__":
                 critic_optimizer.step()
 
                 new_actions, pre_tanh, _ = actor(batch["obs"], batch["actor_h"])  # [batch, N, act]
-                q_new, _ = critic.q_own_action(batch["obs"], batch["actions"], new_actions,
+                q_new, _ = critic.q_own_action(batch["full_obs"], batch["actions"], new_actions,
                                                batch["critic_h"])  # Eq. (8)
                 actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()

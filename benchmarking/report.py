@@ -57,6 +57,7 @@ def write_results(args, plan, text, argv):
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
             for t in times]
     episodes, horizon = evaluation_budget(args)
+    stage = " ".join(CURRICULUM[:CURRICULUM.index("--eval-num-agents")])  # its training flags
     paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |"
                       for row, (reward, steps, ms) in PAPER_TABLE_1.items())
     kept = "## Reading\n\nNot written yet for this sweep.\n"
@@ -78,7 +79,7 @@ steps on `EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (p
 reward is shared, so the three "return per agent" figures are the same team return. Steps to goal
 are over the episodes that covered every target, followed by the fraction of episodes that did. At
 N = 6 and 9, MADDPG and RMADDPG trained on N from scratch; a graph row's "3 → 6 UAVs" is its
-network trained on 3 UAVs, then on 6 ({' '.join(CURRICULUM[:4])}), and "zero-shot" its network
+network trained on 3 UAVs, then on 6 ({stage}), and "zero-shot" its network
 trained on 3 run as it is. The score is `(R - R_random) / (R_oracle - R_random)` against the
 baselines at that N.{scale_note}
 

@@ -26,8 +26,10 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
 GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
 """the scripts whose networks act for any N: at scale their rows run the curriculum"""
 CURRICULUM_NUM_AGENTS = 6
-CURRICULUM = "--total-episodes 24000 --noise-start 0.05 --eval-num-agents 3 9".split()
-"""a graph row at scale (README, More UAVs): on 6 UAVs from its 3-UAV run, with little noise"""
+CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05"
+              " --eval-num-agents 3 9").split()
+"""a graph row at scale (README, More UAVs): on 6 UAVs from its 3-UAV run, in episodes of 50
+steps, with little noise"""
 QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
          " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20").split()
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""

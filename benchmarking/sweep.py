@@ -16,7 +16,8 @@ import tempfile
 
 from tqdm import tqdm
 
-from benchmarking.rows import ROOT, VARIANTS, command, finished, run_folder, starts_from
+from benchmarking.rows import (ROOT, VARIANTS, command, finished, run_folder, starts_from,
+                               training_args)
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
@@ -24,6 +25,9 @@ RECORDS = "runs.json"
 """beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
 committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
 RECORD_FIELDS = {"finished_at", "folder", "args", "eval", "progress"}
+WORLD_FIELDS = ("reward", "share_covered", "target_report_every")
+"""the Args that make the world a run trained and was scored on: a record of another world (or of
+one before the field existed) is not restored, and its run runs again"""
 RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
 """the progress.csv columns that the curves and the table read, kept at most 200 rows a run"""
 
@@ -107,8 +111,16 @@ def restore_records(args, plan):
     run of the plan that the records hold and this machine has not finished."""
     records = load_records(records_path(args))
     for p in plan:
-        record = records.get(os.path.basename(run_folder(args, *p)))
+        name = os.path.basename(run_folder(args, *p))
+        record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
+            continue
+        world = training_args(p[0])
+        apart = [f"{k} {record['args'].get(k, '(none)')} against {world[k]}" for k in WORLD_FIELDS
+                 if record["args"].get(k) != world[k]]
+        if apart:
+            print(f"{records_path(args)}: {name} trained on another world ({', '.join(apart)}): "
+                  "its run runs again", file=sys.stderr)
             continue
         folder = os.path.join(run_folder(args, *p), record["folder"])
         os.makedirs(folder, exist_ok=True)

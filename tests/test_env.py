@@ -12,8 +12,10 @@ def random_actions(env, seed=0):
 
 
 def quiet_env(**kwargs):
-    """One copy, no radars: rewards are the coverage term of Eq. (10) alone."""
-    env = WargameEnv(num_agents=kwargs.pop("num_agents", 2), num_radars=0, seed=0, **kwargs)
+    """One copy, no radars, Eq. (10) and the plain target slots unless asked: rewards are the
+    coverage term of Eq. (10) alone."""
+    kwargs = {"num_agents": 2, "reward": "eq10", "share_covered": False} | kwargs
+    env = WargameEnv(num_radars=0, seed=0, **kwargs)
     env.reset()
     return env
 
@@ -228,8 +230,7 @@ def test_reward_is_the_coverage_term_of_eq_10():
 
 
 def test_assigned_goals_reward_and_observation_use_the_own_target():
-    env = WargameEnv(num_agents=2, num_radars=0, assigned_goals=True, seed=0)
-    env.reset()
+    env = quiet_env(assigned_goals=True)
     obs, _ = env.place(xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]],
                        vel=np.zeros((1, 2, 2)))
     # first target slot: own target, present
@@ -246,7 +247,7 @@ def test_radar_sees_high_flight_from_far_and_misses_low_flight():
     obs, info = env.place(xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]],
                           vel=np.zeros((1, 1, 2)))
     assert info["detected"][0, 0]
-    radar_slot = 5 + 3 * env.k_targets + 4 * env.k_mates
+    radar_slot = 5 + (3 + env.share_covered) * env.k_targets + 4 * env.k_mates
     # dx, dy, sees me, present
     assert obs[0, 0, radar_slot : radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])
     obs, info = env.place(z=[[env.z_min]])
@@ -309,11 +310,14 @@ def test_oracle_beats_random_by_a_wide_margin():
         assert gap > 0.8 * abs(base["random"]["team_return"])
 
 
-def test_baselines_are_held_fixed():
-    """The world's difficulty is set once: these numbers move only when the world itself changes."""
-    base = env_wargame.baselines(3)
-    assert base["random"]["team_return"] == pytest.approx(-188.31, abs=0.01)
-    assert base["oracle"]["team_return"] == pytest.approx(-12.67, abs=0.01)
+@pytest.mark.parametrize("world, random_return, oracle_return", [
+    ({}, -179.44, 263.52), ({"reward": "eq10", "share_covered": False}, -188.31, -12.67)])
+def test_baselines_are_held_fixed(world, random_return, oracle_return):
+    """The world's difficulty is set once: these numbers move only when the world itself changes
+    (the default world, and Eq. (10)'s as RESULTS.md of 2026-12-16 trained on)."""
+    base = env_wargame.baselines(3, **world)
+    assert base["random"]["team_return"] == pytest.approx(random_return, abs=0.01)
+    assert base["oracle"]["team_return"] == pytest.approx(oracle_return, abs=0.01)
     assert base["oracle"]["success_rate"] == 1.0
     assert base["oracle"]["steps_to_goal_mean"] == pytest.approx(13.1, abs=0.05)
     assert env_wargame.normalized_score(base["oracle"]["team_return"], base) == pytest.approx(1.0)
@@ -449,21 +453,24 @@ def test_an_unknown_reward_is_refused():
 
 def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
     """With target_report_every=3 the target slots are empty at steps 1, 2, 4, 5, ... and full at
-    0, 3, 6; the rest of the observation, the rewards and the flight are the default world's."""
+    0, 3, 6; the rest of the observation, the rewards and the flight are the default world's, and
+    info["full_obs"] (what a centralised critic reads) is the default world's observation."""
     envs = [WargameEnv(num_agents=3, num_envs=4, seed=2, target_report_every=k) for k in (1, 3)]
-    targets = slice(5, 5 + 3 * envs[0].k_targets)
+    targets = slice(5, 5 + (3 + envs[0].share_covered) * envs[0].k_targets)
     rest = np.ones(envs[0].obs_dim, dtype=bool)
     rest[targets] = False
-    (always, _), (reported, _) = (env.reset() for env in envs)
+    (always, _), (reported, info) = (env.reset() for env in envs)
     for t in range(8):
         assert (reported[..., rest] == always[..., rest]).all()
+        assert (info["full_obs"] == always).all()
         if t % 3:
             assert (reported[..., targets] == 0).all(), t
         else:
             assert (reported[..., targets] == always[..., targets]).all(), t
             assert (always[..., targets] != 0).any()
         actions = random_actions(envs[0], seed=t)
-        (always, r_always, *_), (reported, r_reported, *_) = (env.step(actions) for env in envs)
+        (always, r_always, *_), (reported, r_reported, _, _, info) = (env.step(actions)
+                                                                      for env in envs)
         assert (r_always == r_reported).all()
 
 
@@ -474,7 +481,7 @@ def test_share_covered_lists_a_target_a_nearer_teammate_covers_last_and_flags_it
     targets = [[[0.0, 0.0], [0.5, 0.5], [-0.5, 0.5]]]
     obs, _ = env.place(xy=[[[0.05, 0.0], [0.12, 0.0], [-0.5, -0.6]]], targets=targets)
     slots = obs[0, :, 5:5 + 4 * env.k_targets].reshape(3, env.k_targets, 4)  # dx, dy, taken, 1
-    assert env.obs_dim == WargameEnv().obs_dim + env.k_targets
+    assert env.obs_dim == WargameEnv(share_covered=False).obs_dim + env.k_targets
     assert slots[0, 0] == pytest.approx([-0.05, 0.0, 0.0, 1.0])
     assert slots[1, -1] == pytest.approx([-0.12, 0.0, 1.0, 1.0])
     assert (slots[1, :-1, 2] == 0).all() and (slots[..., 3] == 1).all()

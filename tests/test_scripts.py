@@ -108,17 +108,24 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
 
 def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path):
     """--target-report-every 4: the stored observations hold targets at steps 0, 4, 8, ... of each
-    episode only, and the evaluation (kept in the checkpoint's args) sees that world too."""
+    episode only, what the critics read holds them at every step, and the evaluation (kept in the
+    checkpoint's args) sees that world too."""
     trained = tmp_path / "trained"
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         found = run_for_globals(algorithm, *TINY, "--target-report-every", "4", "--output-dir",
                                 str(trained))
     args, filled = found["args"], found["buffer_filled"]
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
-    k = WargameEnv().k_targets
-    targets = found["buffer"]["obs"][:filled, :, 5:5 + 3 * k]  # [transition, N, 3 k]
-    assert (targets[step_in_episode % 4 != 0] == 0).all()
-    assert (targets[step_in_episode % 4 == 0] != 0).any(axis=(1, 2)).all()
+    slots = slice(5, 5 + (3 + args.share_covered) * WargameEnv().k_targets)  # the target slots
+    seen, full = (found["buffer"][key][:filled] for key in ("obs", "full_obs"))
+    reported = step_in_episode % 4 == 0
+    assert (seen[~reported][..., slots] == 0).all()
+    assert (seen[reported][..., slots] != 0).any(axis=(1, 2)).all()
+    assert (full[..., slots] != 0).any(axis=(1, 2)).all()
+    assert (full[reported] == seen[reported]).all()
+    rest = np.ones(seen.shape[-1], dtype=bool)
+    rest[slots] = False
+    assert (full[..., rest] == seen[..., rest]).all()
     model, scores = os.path.join(only_run_dir(trained), "model.pt"), []
     for flags in ([], ["--target-report-every", "1"]):
         out = tmp_path / f"eval{len(flags)}"
@@ -130,11 +137,13 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
     assert scores[0] == trained_score != scores[1]
 
 
-def test_share_covered_widens_the_stored_observations(algorithm, tmp_path):
+@pytest.mark.parametrize("flags, shared", [([], True), (["--no-share-covered"], False)])
+def test_share_covered_sets_the_width_of_the_stored_observations(algorithm, flags, shared,
+                                                                 tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        found = run_for_globals(algorithm, *TINY, "--share-covered", "--output-dir", str(tmp_path))
-    assert found["buffer"]["obs"].shape[-1] == WargameEnv(share_covered=True).obs_dim
-    assert read_json(os.path.join(only_run_dir(tmp_path), "args.json"))["share_covered"] is True
+        found = run_for_globals(algorithm, *TINY, *flags, "--output-dir", str(tmp_path))
+    assert found["buffer"]["obs"].shape[-1] == WargameEnv(share_covered=shared).obs_dim
+    assert read_json(os.path.join(only_run_dir(tmp_path), "args.json"))["share_covered"] is shared
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
@@ -187,7 +196,7 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--exp-name a/b", "--exp-name must be a plain folder name"),
     ("--exp-name ..", "--exp-name must be a plain folder name"),
     ("--reward points", "--reward must be one of eq10, coverage, got 'points'"),
-    ("--buffer-size 1000000000000", "--buffer-size 1000000000000 needs 718,981.0 GiB of memory"),
+    ("--buffer-size 1000000000000", "--buffer-size 1000000000000 needs 1,523,643.7 GiB of memory"),
     ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file cannot hold a run folder"),
     ("--output-dir {tmp}/a-file/runs", "--output-dir {tmp}/a-file/runs cannot hold a run folder"),
     ("--init-from {given:num_agents=3.0}", "--num-agents must be a positive integer, got 3.0 (the "
