@@ -3,7 +3,7 @@ plots and a table.
 
 Each run is one of the scripts, called with its normal command line, in a subprocess of its own:
 
-    python benchmark.py                                # every Table 1 row, seeds 1 2 3, on 3 UAVs
+    python benchmark.py                                # every row, seeds 1 2 3, on 3 UAVs
     python benchmark.py --results RESULTS.md           # the same, and RESULTS.md with its plots
     python benchmark.py --variants MADDPG Graph --num-agents 3 6 9
     python benchmark.py --num-agents 3 6 9 --seeds-at-scale 1   # seeds 1-3 on 3 UAVs, 1 at scale
@@ -20,7 +20,8 @@ of the same seed trained on 6 UAVs, evaluated on 6 and 9; a sweep runs it once t
 done, and --print-commands prints it only then. A run whose eval.json exists is skipped, so an
 interrupted sweep resumes where it stopped; a run that fails is reported with its log and the others
 go on. A run in progress in another sweep on this machine is left to it. Plots and the table are
-made from whatever runs have finished.
+made from whatever runs have finished. The memory world's rows (the paper's two RNN claims where
+the targets are reported every 25 steps) train on 3 UAVs only and get a small table of their own.
 
 This file is the command line; benchmarking/ holds the rest, a file per job (its __init__ lists
 them).
@@ -58,7 +59,7 @@ def parse_args(argv):
     parser.error = fail
     add = parser.add_argument
     add("--variants", nargs="+", default=list(rows.VARIANTS), choices=list(rows.VARIANTS),
-        metavar="ROW", help=f"rows of Table 1 to run, of: {', '.join(rows.VARIANTS)}")
+        metavar="ROW", help=f"rows to run (Table 1, the memory world): {', '.join(rows.VARIANTS)}")
     add("--seeds", nargs="+", type=seed, default=[1, 2, 3])
     add("--num-agents", nargs="+", type=count, default=[3],
         help="UAV counts to train on (a graph row at scale: the curriculum on 6, evaluated on 9)")
@@ -118,13 +119,14 @@ def main(argv=None):
     for name, variants in report.FIGURES.items():
         report.plot_curves(args, args.seeds, os.path.join(args.output_dir, name),
                            [v for v in variants if v in args.variants])
-    text = tables.table(args, args.variants, args.seeds)
+    text = tables.table(args, [v for v in args.variants if v in rows.TABLE_1], args.seeds)
+    memory_text = tables.memory_table(args, args.seeds)
     with open(os.path.join(args.output_dir, "table.md"), "w") as f:
-        f.write(text + "\n")
-    print(text)
+        f.write(text + "\n\n" + memory_text + "\n")
+    print(text + "\n\n" + memory_text)
     print(f"table and curves written to {args.output_dir}")
     if args.results:
-        report.write_results(args, plan, text, argv)
+        report.write_results(args, plan, text, memory_text, argv)
         sweep.save_records(args, plan)
         print(f"report written to {args.results}")
     return 1 if failed else 0

@@ -345,9 +345,11 @@ if __name__ == "__main__":
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
                   "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
+                  "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
+                  "prev_adj": ((N, N), bool), "prev_pos": ((N, 3), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
                      for key in ("actor_h", "critic_h", "next_target_actor_h",
-                                 "next_target_critic_h")}}
+                                 "next_target_critic_h", "prev_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     transition_bytes = sum(math.prod(s) * np.dtype(t).itemsize for s, t in transition.values())
@@ -375,6 +377,9 @@ if __name__ == "__main__":
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
         h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
+        prev = {"obs": np.zeros_like(obs), "adj": np.zeros_like(info["adj"]),  # before the first
+                "pos": np.zeros_like(info["pos"])}  # step: nothing
+        prev_actor_h = h["actor"]
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
@@ -411,14 +416,18 @@ if __name__ == "__main__":
                                "next_obs": next_obs, "terminated": terminated,
                                "full_obs": info["full_obs"], "next_full_obs": next_info["full_obs"],
                                "adj": info["adj"], "next_adj": next_info["adj"],
-                               "pos": info["pos"], "next_pos": next_info["pos"]}.items():
+                               "pos": info["pos"], "next_pos": next_info["pos"],
+                               **{"prev_" + key: value for key, value in prev.items()},
+                               "first_step": float(step == 0)}.items():
                 buffer[key][slots] = value
             for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
                                "next_target_actor_h": h_next["target_actor"],  # the targets' next
-                               "next_target_critic_h": h_next["target_critic"]}.items():
+                               "next_target_critic_h": h_next["target_critic"],
+                               "prev_actor_h": prev_actor_h}.items():
                 buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
+            prev, prev_actor_h = {"obs": obs, "adj": info["adj"], "pos": info["pos"]}, h["actor"]
             obs, info = next_obs, next_info
             h = h_next
 
@@ -429,8 +438,8 @@ if __name__ == "__main__":
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # each network unrolls one step from the state stored with the transition: no
-                # gradient flows through time, and the stored states are as old as the transition
+                # the critics and the targets step once from the states stored with the
+                # transition (as old as it is); the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
                     next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
@@ -447,9 +456,14 @@ if __name__ == "__main__":
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
+                # the actor's state again from the step before, so that the gradient reaches what
+                # that step wrote into it: a memory is learnt only where its writing is
+                prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
+                _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
+                first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
+                h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
                 comm_graph = make_graph(batch["adj"], batch["pos"], device)
-                new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph,
-                                                 batch["actor_h"])  # [batch, N, act_dim]
+                new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, h_in)  # [batch, N, act]
                 if args.centralised_gradient:  # every a_j from the current actor: one critic call
                     q_new, _ = critic(batch["full_obs"], new_actions, batch["pos"],
                                       batch["critic_h"])

@@ -292,9 +292,10 @@ if __name__ == "__main__":
                   "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
                   "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
+                  "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
                      for key in ("actor_h", "critic_h", "next_target_actor_h",
-                                 "next_target_critic_h")}}
+                                 "next_target_critic_h", "prev_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     transition_bytes = sum(math.prod(s) * np.dtype(t).itemsize for s, t in transition.values())
@@ -322,6 +323,7 @@ if __name__ == "__main__":
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
         h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
+        prev_obs, prev_actor_h = np.zeros_like(obs), h["actor"]  # before the first step: nothing
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
@@ -355,14 +357,17 @@ if __name__ == "__main__":
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
                                "next_obs": next_obs, "terminated": terminated,
                                "full_obs": info["full_obs"],
-                               "next_full_obs": next_info["full_obs"]}.items():
+                               "next_full_obs": next_info["full_obs"],
+                               "prev_obs": prev_obs, "first_step": float(step == 0)}.items():
                 buffer[key][slots] = value
             for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
                                "next_target_actor_h": h_next["target_actor"],  # the targets' next
-                               "next_target_critic_h": h_next["target_critic"]}.items():
+                               "next_target_critic_h": h_next["target_critic"],
+                               "prev_actor_h": prev_actor_h}.items():
                 buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
+            prev_obs, prev_actor_h = obs, h["actor"]
             obs, info = next_obs, next_info
             h = h_next
 
@@ -373,8 +378,8 @@ if __name__ == "__main__":
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # each network unrolls one step from the state stored with the transition: no
-                # gradient flows through time, and the stored states are as old as the transition
+                # the critics and the targets step once from the states stored with the
+                # transition (as old as it is); the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
                                                       batch["next_target_actor_h"])  # a'_j, all j
@@ -390,7 +395,12 @@ if __name__ == "__main__":
                 clip_grad_norm_per_agent_(critic, args.max_grad_norm)
                 critic_optimizer.step()
 
-                new_actions, pre_tanh, _ = actor(batch["obs"], batch["actor_h"])  # [batch, N, act]
+                # the actor's state again from the step before, so that the gradient reaches what
+                # that step wrote into it: a memory is learnt only where its writing is
+                _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
+                first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
+                h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
+                new_actions, pre_tanh, _ = actor(batch["obs"], h_in)  # [batch, N, act_dim]
                 q_new, _ = critic.q_own_action(batch["full_obs"], batch["actions"], new_actions,
                                                batch["critic_h"])  # Eq. (8)
                 actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i

@@ -33,6 +33,11 @@ CLAIMS = [
      "everything, and the training at scale: the curriculum against from scratch"),
     ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9",
      "steps at 9", "GT on critic and actor", SCALE_ROWS, "as at N = 6"),
+    ("RMADDPG earns more than MADDPG, where memory matters", "reward", "RMADDPG, memory world",
+     ["MADDPG, memory world"], "a GRU in every network, on the world of targets every 25 steps"),
+    ("The RNN earns more than no RNN, in the graph transformer, where memory matters", "reward",
+     "GT on critic and actor, memory world", ["GT script, no RNN, memory world"],
+     "GRU states carried against zeroed ones, on the world of targets every 25 steps"),
     ("MADDPG takes the least time per decision", "decision ms", "MADDPG",
      ["RMADDPG", "Graph", "GT on critic", "GT on actor", "GT on critic and actor"], "the networks"),
 ]

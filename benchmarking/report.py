@@ -12,7 +12,8 @@ import shutil
 import numpy as np
 
 from benchmarking.claims import check_claims
-from benchmarking.rows import CURRICULUM, evaluation_budget, finished, run_folder
+from benchmarking.rows import (CURRICULUM, MEMORY_WORLD, TABLE_1, evaluation_budget, finished,
+                               run_folder)
 from benchmarking.tables import read_progress, short_table
 
 # Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
@@ -45,7 +46,7 @@ def machine():
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {versions}"
 
 
-def write_results(args, plan, text, argv):
+def write_results(args, plan, text, memory_text, argv):
     """The report at args.results, its plots copied beside it into results/."""
     folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results")
     os.makedirs(folder, exist_ok=True)
@@ -89,7 +90,15 @@ baselines at that N.{scale_note}
 
 In short (means over seeds; the README's table):
 
-{short_table(args, args.variants, args.seeds)}
+{short_table(args, [v for v in args.variants if v in TABLE_1], args.seeds)}
+
+## When memory matters
+
+The rows of the paper's two RNN claims again, on 3 UAVs, where the targets reach the observations
+every 25 steps only (`{' '.join(MEMORY_WORLD)}`; README, When memory matters), beside the same
+rows on the default world. The score's oracle sees every target: a full-information bar.
+
+{memory_text}
 
 ## Table 1 of the paper (Wei et al. 2023, their closed simulator)
 

@@ -23,6 +23,17 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
                                  ["--no-actor-transformer", "--no-critic-transformer", *ZERO_SHOT]),
     "GT script, no RNN": ("graph_transformer_maddpg", ["--no-rnn", *ZERO_SHOT]),
 }
+MEMORY_WORLD = ["--target-report-every", "25"]
+"""the world where memory matters (README, When memory matters): targets reported every 25 steps"""
+MEMORY_PAIRS = [("MADDPG", "RMADDPG"), ("GT script, no RNN", "GT on critic and actor")]
+"""the paper's two RNN claims: each a row without memory and its twin with it"""
+MEMORY_ROWS = {f"{row}, memory world": (VARIANTS[row][0], [
+    *MEMORY_WORLD, *[f for f in VARIANTS[row][1] if f not in ZERO_SHOT], "--eval-num-agents"])
+    for pair in MEMORY_PAIRS for row in pair}
+"""those rows again on that world, on 3 UAVs only (no zero-shot columns): their own small table"""
+TABLE_1 = list(VARIANTS)
+"""the rows of Table 1 (the paper's, and the controlled ones)"""
+VARIANTS |= MEMORY_ROWS
 GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
 """the scripts whose networks act for any N: at scale their rows run the curriculum"""
 CURRICULUM_NUM_AGENTS = 6
@@ -78,7 +89,7 @@ def curriculum(variant):
 
 def counts_at_scale(variant, num_agents):
     """The UAV counts other than 3 that this row trains on, when `num_agents` asks for scale."""
-    at_scale = [n for n in num_agents if n != 3]
+    at_scale = [n for n in num_agents if n != 3 and variant not in MEMORY_ROWS]
     return [CURRICULUM_NUM_AGENTS] if at_scale and curriculum(variant) else at_scale
 
 

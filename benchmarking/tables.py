@@ -7,8 +7,8 @@ import os
 import numpy as np
 
 import env_wargame
-from benchmarking.rows import (CURRICULUM_NUM_AGENTS, curriculum, evaluation_budget, finished,
-                               run_folder)
+from benchmarking.rows import (CURRICULUM_NUM_AGENTS, MEMORY_PAIRS, MEMORY_WORLD, curriculum,
+                               evaluation_budget, finished, run_folder)
 from benchmarking.sweep import read_json
 
 
@@ -137,4 +137,24 @@ def short_table(args, variants, seeds):
     steps, success = f"{oracle[0]['steps_to_goal_mean']:.1f}", f"{oracle[0]['success_rate']:.2f}"
     scale = [f"1.00 ({b['success_rate']:.2f})" for b in oracle[1:]]  # its score is 1 by definition
     lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | - |")
+    return "\n".join(lines)
+
+
+def memory_table(args, seeds):
+    """The paper's two RNN claims on both worlds: score and success on 3 UAVs, mean ± std over
+    seeds, of each row without memory and of its twin with it."""
+    def cell(row):
+        evaluations = [e for e, _ in load_runs(args, row, 3, seeds)]
+        if not evaluations:
+            return "-"
+        return (f"{mean_std([e['normalized_score'] for e in evaluations], 3)} / "
+                f"{mean_std([e['success_rate'] for e in evaluations], 2)} ({len(evaluations)})")
+
+    lines = ["| world | without memory: score / success (seeds) | with memory: the same |",
+             "|---|---|---|"]
+    for without, with_memory in MEMORY_PAIRS:
+        for world, suffix in (("the default", ""), (f"`{' '.join(MEMORY_WORLD)}`",
+                                                     ", memory world")):
+            lines.append(f"| {world}: {without} against {with_memory} | {cell(without + suffix)} "
+                         f"| {cell(with_memory + suffix)} |")
     return "\n".join(lines)

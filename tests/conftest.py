@@ -9,6 +9,7 @@ import runpy
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -84,3 +85,18 @@ def trained_run(tmp_path_factory):
         return cache[script]
 
     return get
+
+
+def assert_each_transition_keeps_the_step_before(finished, fields):
+    """The recurrent scripts step the actor from the step before in an update (so the gradient
+    reaches what it wrote into its state): each transition's prev_<field> is <field> of the row one
+    step earlier of the same copy (E rows up the ring, which a TINY run never wraps), zero at an
+    episode's first step, which first_step flags."""
+    buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
+    first = (np.arange(filled) // args.num_envs) % args.max_steps == 0
+    assert (buffer["first_step"][:filled] == first).all()
+    later = np.flatnonzero(~first)
+    for field in fields:
+        kept = buffer["prev_" + field][:filled]
+        assert (kept[first] == 0).all(), field
+        assert (kept[later] == buffer[field][later - args.num_envs]).all(), field

@@ -15,7 +15,7 @@ import sys
 import pytest
 
 import benchmark
-from benchmarking import claims, cost, memory, report, rows, sweep
+from benchmarking import claims, cost, memory, report, rows, sweep, tables
 from conftest import ROOT
 
 ROWS = ["MADDPG", "GT on critic and actor"]
@@ -380,3 +380,30 @@ def test_memory_probe_is_a_flag(capsys, monkeypatch):
     monkeypatch.setattr(memory, "probe_table", lambda: probe(episodes=2, report_every=(10,)))
     assert benchmark.main(["--memory-probe"]) == 0
     assert "| k = 10 |" in capsys.readouterr().out
+
+
+def test_the_memory_rows_train_on_3_uavs_only_where_memory_matters(tmp_path):
+    """The paper's two RNN claims again on the memory world: 3 UAVs only, targets every 25 steps,
+    each pair as far apart in Args as on the default world."""
+    assert {n for _, n, _ in rows.plan(list(rows.MEMORY_ROWS), [1], [3, 6, 9])} == {3}
+    args = benchmark.parse_args(["--output-dir", str(tmp_path)])
+    for row in rows.MEMORY_ROWS:
+        line = rows.command(args, row, 3, 1)
+        assert line[line.index("--target-report-every") + 1] == "25"
+        assert rows.training_args(row)["target_report_every"] == 25
+    for without, with_memory in rows.MEMORY_PAIRS:
+        assert rows.args_apart(without + ", memory world", with_memory + ", memory world") == (
+            rows.args_apart(without, with_memory))
+
+
+def test_the_memory_table_reads_each_pair_on_both_worlds(quick):
+    out, _, _ = quick
+    args = benchmark.parse_args(["--quick", "--output-dir", str(out)])
+    table = tables.memory_table(args, [1])
+    lines = {line.split(" | ")[0]: line for line in table.splitlines()[2:]}
+    assert len(lines) == 2 * len(rows.MEMORY_PAIRS)
+    maddpg = lines["| the default: MADDPG against RMADDPG"].split(" | ")
+    assert maddpg[1].endswith("(1)") and maddpg[2] == "- |"  # only MADDPG ran in the quick sweep
+    assert "`--target-report-every 25`: MADDPG against RMADDPG" in table
+    assert "## When memory matters" in (out / "RESULTS.md").read_text() and table in (
+        out / "RESULTS.md").read_text()

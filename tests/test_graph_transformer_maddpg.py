@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
+from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before, only_run_dir,
+                      read_json, run_for_globals)
 from env_wargame import WargameEnv
 
 # definitions only
@@ -144,6 +145,10 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
         assert np.all(buffer[key][:filled][step_in_episode == 0] == 0), key
         assert np.all(np.abs(buffer[key][:filled][step_in_episode > 0]).sum(axis=(1, 2)) > 0), key
     assert buffer["pos"].shape == (args.buffer_size, 3, 3) and buffer["adj"].dtype == bool
+
+
+def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):
+    assert_each_transition_keeps_the_step_before(finished, ["obs", "adj", "pos", "actor_h"])
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, run_for_globals
+from conftest import ROOT, TINY, assert_each_transition_keeps_the_step_before, run_for_globals
 from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
@@ -65,6 +65,10 @@ def test_stored_states_chain_through_the_episode(finished):
         # the target actor started as a copy, so its next state is the actor's next state, stored
         # one row earlier
         assert np.allclose(buffer["next_target_actor_h"][step[t]], h.numpy(), atol=1e-6)
+
+
+def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):
+    assert_each_transition_keeps_the_step_before(finished, ["obs", "actor_h"])
 
 
 def test_policy_carries_its_state_and_starts_fresh():
