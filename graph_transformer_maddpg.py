@@ -457,7 +457,7 @@ if __name__ == "__main__":
                 critic_optimizer.step()
 
                 # the actor's state again from the step before, so that the gradient reaches what
-                # that step wrote into it: a memory is learnt only where its writing is
+                # that step wrote into it: one step of backpropagation through time
                 prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
                 _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
                 first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros

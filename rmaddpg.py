@@ -396,7 +396,7 @@ if __name__ == "__main__":
                 critic_optimizer.step()
 
                 # the actor's state again from the step before, so that the gradient reaches what
-                # that step wrote into it: a memory is learnt only where its writing is
+                # that step wrote into it: one step of backpropagation through time
                 _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
                 first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
                 h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
