@@ -62,6 +62,10 @@ def refuse(variant, message):
     sys.exit(2)
 
 
+WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False, "target_report_every": 1}
+"""the world a checkpoint written before these Args fields existed was trained on"""
+
+
 def load_checkpoint(path, variant, models=None):
     """A model.pt of this variant's script: its args, and the state dicts loaded into `models`
     (networks, optimizers) when given. Anything else ends the script with one sentence."""
@@ -77,6 +81,7 @@ def load_checkpoint(path, variant, models=None):
             and isinstance(done, (list, tuple)) and len(done) == 3
             and all(type(n) is int and n >= 0 for n in done)):
         refuse(variant, f"{path} is not a checkpoint written by these scripts")
+    saved["args"] = WORLD_BEFORE_ITS_OPTIONS | saved["args"]  # an older checkpoint: its world
     if saved["variant"] != variant:
         refuse(variant, f"{path} was trained by {saved['variant']}.py, not {variant}.py: use "
                         "that script")

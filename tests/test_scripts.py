@@ -106,6 +106,26 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
     assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "progress.csv"))
 
 
+def test_a_checkpoint_older_than_the_world_options_evaluates_on_its_world(algorithm, tmp_path):
+    """A model.pt written before reward, share_covered and target_report_every existed was
+    trained on Eq. (10) without shared covering: --eval-only takes that world, not today's."""
+    trained = tmp_path / "trained"
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process(algorithm, *TINY, "--reward", "eq10", "--no-share-covered",
+                              "--output-dir", str(trained)) == 0
+    run_dir = only_run_dir(trained)
+    checkpoint = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
+    for name in training_run.WORLD_BEFORE_ITS_OPTIONS:
+        del checkpoint["args"][name]
+    torch.save(checkpoint, tmp_path / "old.pt")
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(tmp_path / "old.pt"),
+                              "--output-dir", str(tmp_path / "eval")) == 0
+    again = read_json(os.path.join(only_run_dir(tmp_path / "eval"), "eval.json"))
+    assert again["team_return"] == read_json(os.path.join(run_dir, "eval.json"))["team_return"]
+    assert read_json(os.path.join(only_run_dir(tmp_path / "eval"), "args.json"))["reward"] == "eq10"
+
+
 def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path):
     """--target-report-every 4: the stored observations hold targets at steps 0, 4, 8, ... of each
     episode only, what the critics read holds them at every step, and the evaluation (kept in the
