@@ -345,6 +345,8 @@ if __name__ == "__main__":
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
                   "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
+                  # the step before, for the actor's second step: kept here, as the ring's oldest
+                  # rows have lost theirs (E rows up, already overwritten)
                   "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
                   "prev_adj": ((N, N), bool), "prev_pos": ((N, 3), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next

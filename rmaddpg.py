@@ -292,6 +292,8 @@ if __name__ == "__main__":
                   "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
                   "next_full_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
+                  # the step before, for the actor's second step: kept here, as the ring's oldest
+                  # rows have lost theirs (E rows up, already overwritten)
                   "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
                      for key in ("actor_h", "critic_h", "next_target_actor_h",
