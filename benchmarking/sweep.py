@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from benchmarking.rows import (ROOT, VARIANTS, command, finished, run_folder, starts_from,
                                training_args)
+from training_run import WORLD_BEFORE_ITS_OPTIONS
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
@@ -25,9 +26,6 @@ RECORDS = "runs.json"
 """beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
 committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
 RECORD_FIELDS = {"finished_at", "folder", "args", "eval", "progress"}
-WORLD_FIELDS = ("reward", "share_covered", "target_report_every")
-"""the Args that make the world a run trained and was scored on: a record of another world (or of
-one before the field existed) is not restored, and its run runs again"""
 RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
 """the progress.csv columns that the curves and the table read, kept at most 200 rows a run"""
 
@@ -115,9 +113,11 @@ def restore_records(args, plan):
         record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
             continue
-        world = training_args(p[0])
-        apart = [f"{k} {record['args'].get(k, '(none)')} against {world[k]}" for k in WORLD_FIELDS
-                 if record["args"].get(k) != world[k]]
+        # the world it was trained and scored on (a record older than an option: the world before
+        # it), against the row's today: another world's run runs again
+        recorded, world = WORLD_BEFORE_ITS_OPTIONS | record["args"], training_args(p[0])
+        apart = [f"{k} {recorded[k]} against {world[k]}" for k in WORLD_BEFORE_ITS_OPTIONS
+                 if recorded[k] != world[k]]
         if apart:
             print(f"{records_path(args)}: {name} trained on another world ({', '.join(apart)}): "
                   "its run runs again", file=sys.stderr)

@@ -216,8 +216,8 @@ def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_pat
 
 
 def test_a_record_of_another_world_is_reported_and_its_run_runs_again(quick, tmp_path):
-    """A record trained on another world (here: made before share_covered existed) says so and is
-    not restored, so its run runs on today's world; the other record is restored."""
+    """A record trained on another world (here: made before share_covered existed, so without it)
+    says so and is not restored, so its run runs on today's world; the other record is restored."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
     with open(out / "results" / sweep.RECORDS) as f:
@@ -230,7 +230,7 @@ def test_a_record_of_another_world_is_reported_and_its_run_runs_again(quick, tmp
         sweep.restore_records(benchmark.parse_args(["--output-dir", str(tmp_path), "--results",
                                                     str(tmp_path / "RESULTS.md")]),
                               [(row, 3, 1) for row in ROWS])
-    assert ("maddpg__n3__s1 trained on another world (share_covered (none) against True): its "
+    assert ("maddpg__n3__s1 trained on another world (share_covered False against True): its "
             "run runs again") in stderr.getvalue()
     assert not rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
     assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
