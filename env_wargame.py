@@ -430,13 +430,13 @@ class WargameEnv:
         return np.clip(actions, -1.0, 1.0).astype(np.float32)
 
     def frame(self, env_index=0):
-        """A snapshot of one copy for `render_episode`."""
-        e = env_index
+        """A snapshot of one copy for `render_episode` (reported: the targets are in obs now)."""
+        e, reported = env_index, self._t % self.target_report_every == 0
         return {"pos": np.concatenate([self.xy[e], self.z[e, :, None]], axis=-1),
                 "targets": self.targets[e].copy(), "radars": self.radars[e].copy(),
                 "arena_half": self.arena_half, "z_range": (self.z_min, self.z_max),
                 "radar_ranges": (self.radar_range_low, self.radar_range_high),
-                "goal_radius": self.goal_radius}
+                "goal_radius": self.goal_radius, "reported": reported}
 
 
 @functools.lru_cache(maxsize=None)
@@ -599,9 +599,7 @@ def render_episode(frames, path, title=None):
     half, (z_lo, z_hi), (r_lo, r_hi) = first["arena_half"], first["z_range"], first["radar_ranges"]
     pos = np.stack([f["pos"] for f in frames])  # [T, N, 3]
     fig, ax = plt.subplots(figsize=(5.5, 5))
-    ax.set_xlim(-half, half)
-    ax.set_ylim(-half, half)
-    ax.set_aspect("equal")
+    ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal")
     fig.suptitle(title or f"{pos.shape[1]} UAVs, {len(frames) - 1} steps")  # clear of the bar
     for x, y in first["radars"]:
         ax.add_patch(plt.Circle((x, y), r_lo, color="tab:red", alpha=0.15))
@@ -620,6 +618,11 @@ def render_episode(frames, path, title=None):
     fig.colorbar(lines, ax=ax, label="altitude z")
     dots = ax.scatter(pos[-1, :, 0], pos[-1, :, 1], c=pos[-1, :, 2], cmap="viridis", norm=norm,
                       edgecolors="black", zorder=3)
+    reported = [t for t, f in enumerate(frames) if f["reported"]]
+    if len(reported) < len(frames):  # targets reported every k steps: where each UAV got them
+        ax.scatter(*pos[reported, :, :2].reshape(-1, 2).T, s=60, facecolors="none", zorder=4,
+                   edgecolors="tab:green", label="targets reported")
+        ax.legend(loc="lower left", fontsize=8)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if path.endswith(".gif"):
         from matplotlib.animation import FuncAnimation, PillowWriter
@@ -657,8 +660,7 @@ def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
 
 
 def _print_baselines(agent_counts, episodes):
-    print(f"baselines on {episodes} fixed evaluation episodes of 100 steps "
-          "(team return = sum over steps)")
+    print(f"baselines on {episodes} fixed episodes of 100 steps (team return: summed over steps)")
     print(f"{'N':>3} {'policy':>7} {'team return':>12} {'success':>8} {'steps to goal':>14} "
           f"{'collisions':>10}")
     for n in agent_counts:
@@ -672,10 +674,8 @@ def _main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--benchmark", action="store_true",
                         help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
-    parser.add_argument("--episodes", type=int, default=100,
-                        help="evaluation episodes per baseline")
-    parser.add_argument("--picture", default="runs/env_demo.png",
-                        help="where to write the oracle's episode")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per baseline")
+    parser.add_argument("--picture", default="runs/env_demo.png", help="the oracle's episode, here")
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be positive, got {args.episodes}")

@@ -23,6 +23,8 @@ PAPER_TABLE_1 = {"MADDPG": ("-0.775", "400 / 1000+ / 1000+", "0.225"),
                  "GT on critic": ("-2.271", "170 / 300 / 650", "13.794"),
                  "GT on actor": ("-1.543", "120 / 250 / 500", "14.463"),
                  "GT on critic and actor": ("6.629", "15 / 25 / 55", "14.557")}
+MEMORY_EPISODE = "GT on critic and actor, memory world"
+"""the row whose first seed's episode picture the memory section shows"""
 READING_MARK = ("<!-- Below this line the file is written by hand; benchmark.py --results keeps"
                 " it. -->")
 FIGURES = {  # the paper's groupings of its reward curves (Figures 4 and 5)
@@ -53,6 +55,13 @@ def write_results(args, plan, text, memory_text, argv):
     plots = [name for name in FIGURES if os.path.exists(os.path.join(args.output_dir, name))]
     for name in plots:
         shutil.copy(os.path.join(args.output_dir, name), os.path.join(folder, name))
+    # an episode of the memory world: where each UAV was when the targets were reported
+    memory_run = finished(run_folder(args, MEMORY_EPISODE, 3, args.seeds[0]))
+    picture = memory_run and os.path.join(memory_run, "trajectory.png")
+    if picture and os.path.exists(picture):
+        shutil.copy(picture, os.path.join(folder, "memory_episode.png"))
+    picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
+               "(results/memory_episode.png)\n" if picture and os.path.exists(picture) else "")
     done = [finished(run_folder(args, *p)) for p in plan]
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
@@ -99,7 +108,7 @@ every 25 steps only (`{' '.join(MEMORY_WORLD)}`; README, When memory matters), b
 rows on the default world. The score's oracle sees every target: a full-information bar.
 
 {memory_text}
-
+{picture}
 ## Table 1 of the paper (Wei et al. 2023, their closed simulator)
 
 Average reward per agent, average steps to reach the goal at 3 / 6 / 9 agents, decision time per

@@ -407,3 +407,10 @@ def test_the_memory_table_reads_each_pair_on_both_worlds(quick):
     assert "`--target-report-every 25`: MADDPG against RMADDPG" in table
     assert "## When memory matters" in (out / "RESULTS.md").read_text() and table in (
         out / "RESULTS.md").read_text()
+
+
+def test_the_report_shows_an_episode_of_the_memory_world(tmp_path):
+    code, _ = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"),
+                        variants=[report.MEMORY_EPISODE])
+    assert code == 0 and (tmp_path / "results" / "memory_episode.png").exists()
+    assert "(results/memory_episode.png)" in (tmp_path / "RESULTS.md").read_text()

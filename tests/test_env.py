@@ -365,11 +365,15 @@ def test_coverage_counts_the_targets_with_a_uav_on_them():
 
 
 @pytest.mark.parametrize("suffix", ["png", "gif"])
-def test_render_episode_writes_a_picture(tmp_path, suffix):
-    env = WargameEnv(num_agents=3, max_steps=8)
+@pytest.mark.parametrize("report_every", [1, 3])
+def test_render_episode_writes_a_picture(tmp_path, suffix, report_every):
+    """Also where the targets come every 3 steps: the frames say at which steps (the picture
+    marks where each UAV was then)."""
+    env = WargameEnv(num_agents=3, max_steps=8, target_report_every=report_every)
     frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0,
                                  record_frames=True)["frames"]
     assert len(frames) == 9
+    assert [f["reported"] for f in frames] == [t % report_every == 0 for t in range(9)]
     path = env_wargame.render_episode(frames, str(tmp_path / f"episode.{suffix}"))
     with open(path, "rb") as f:
         magic = f.read(4)
