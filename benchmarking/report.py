@@ -57,11 +57,12 @@ def write_results(args, plan, text, memory_text, argv):
         shutil.copy(os.path.join(args.output_dir, name), os.path.join(folder, name))
     # an episode of the memory world: where each UAV was when the targets were reported
     memory_run = finished(run_folder(args, MEMORY_EPISODE, 3, args.seeds[0]))
-    picture = memory_run and os.path.join(memory_run, "trajectory.png")
-    if picture and os.path.exists(picture):
-        shutil.copy(picture, os.path.join(folder, "memory_episode.png"))
-    picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
-               "(results/memory_episode.png)\n" if picture and os.path.exists(picture) else "")
+    episode = memory_run and os.path.join(memory_run, "trajectory.png")
+    picture = ""
+    if episode and os.path.exists(episode):
+        shutil.copy(episode, os.path.join(folder, "memory_episode.png"))
+        picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
+                   "(results/memory_episode.png)\n")
     done = [finished(run_folder(args, *p)) for p in plan]
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
