@@ -88,7 +88,7 @@ def verdict(better, others, higher_is_better):
 
 def check_claims(args, seeds):
     """Each claim of CLAIMS against the finished runs: a markdown table of the evidence and its
-    verdict."""
+    verdict, which names the rows it is about that have not run yet."""
     lines = ["| the paper's claim | the rows differ in | here: mean ± std over seeds | verdict |",
              "|---|---|---|---|"]
     horizon = evaluation_budget(args)[1]
@@ -107,6 +107,8 @@ def check_claims(args, seeds):
         else:
             others = [values for row, (values, _) in measured.items() if row != better]
             result = verdict(measured[better][0], others, higher_is_better)
+            missing = [row for row in worse if row not in measured]  # a partial sweep says so
+            result += f"; not run yet: {', '.join(missing)}" if missing else ""
         if len(worse) <= 2 and metric not in AT_SCALE:
             # a pair of rows (or two) on 3 UAVs: the Args they train with apart, off the scripts
             difference += "; Args: " + "; ".join(

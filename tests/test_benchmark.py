@@ -277,7 +277,8 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     claim = next(line for line in text.splitlines()
                  if line.startswith("| GT on critic and actor earns the most"))
     assert "MADDPG" in claim
-    assert claim.rstrip(" |").endswith(("hold, on one seed", "holds, on one seed"))
+    assert claim.rstrip(" |").endswith(("on one seed; not run yet: RMADDPG, Graph, GT on critic, "
+                                        "GT on actor"))  # the rows not run are named
     neither_ran = ("| GT on actor earns more than GT on critic | which network has the attention; "
                    "Args: actor_transformer True against False, critic_transformer False against "
                    "True | - | not measured |")
