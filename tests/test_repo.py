@@ -71,9 +71,22 @@ def test_results_md_is_the_benchmarks_own_report():
     assert records and not [p for p in paths if os.path.isabs(p)]
 
 
+def table_lines(text, after):
+    """The table lines of the text's section that starts at `after`, up to the next section."""
+    section = text.split(after, 1)[1].split("\n## ", 1)[0]
+    return [line for line in section.splitlines() if line.startswith("|")]
+
+
 def test_the_readmes_results_table_is_the_reports_own():
     """The README copies RESULTS.md's table in short, every line of it, and types no number."""
-    results = (ROOT / "README.md").read_text().split("## Results", 1)[1].split("\n## ", 1)[0]
-    table = [line for line in results.splitlines() if line.startswith("|")]
-    short = (ROOT / "RESULTS.md").read_text().split("In short", 1)[1].split("\n## ", 1)[0]
-    assert table and table == [line for line in short.splitlines() if line.startswith("|")]
+    readme, report = (ROOT / "README.md").read_text(), (ROOT / "RESULTS.md").read_text()
+    table = table_lines(readme, "## Results")
+    assert table and table == table_lines(report, "In short")
+
+
+def test_the_readmes_memory_table_is_the_reports_own():
+    """When memory matters holds RESULTS.md's memory table as it is, below the probe's table."""
+    readme, report = (ROOT / "README.md").read_text(), (ROOT / "RESULTS.md").read_text()
+    memory = table_lines(report, "## When memory matters")
+    readme_lines = table_lines(readme, "## When memory matters")
+    assert memory and readme_lines[-len(memory):] == memory
