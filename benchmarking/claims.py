@@ -8,7 +8,6 @@ from benchmarking.rows import args_apart, evaluation_budget
 from benchmarking.tables import evaluations_at, load_runs, mean_std, trained_label
 
 EVERY_ROW = ["MADDPG", "RMADDPG", "Graph", "GT on critic", "GT on actor"]
-SCALE_ROWS = ["MADDPG", "RMADDPG"]
 CLAIMS = [
     # (claim, metric, the row it says does better, the rows it says do worse, what those rows
     # differ in: one thing where a controlled pair exists, else every difference)
@@ -28,11 +27,11 @@ CLAIMS = [
      "which network has the attention"),
     ("GT on critic and actor reaches the goal in the fewest steps, N = 3", "steps at 3",
      "GT on critic and actor", EVERY_ROW, "everything, as in the first claim"),
-    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 6",
-     "steps at 6", "GT on critic and actor", SCALE_ROWS,
-     "everything, and the training at scale: the curriculum against from scratch"),
-    ("GT on critic and actor reaches the goal in fewer steps than MADDPG and RMADDPG, N = 9",
-     "steps at 9", "GT on critic and actor", SCALE_ROWS, "as at N = 6"),
+    ("GT on critic and actor reaches the goal in the fewest steps, N = 6", "steps at 6",
+     "GT on critic and actor", EVERY_ROW, "everything, and the training at scale: a graph row's "
+     "3-UAV network through the curriculum, MADDPG and RMADDPG trained on N from scratch"),
+    ("GT on critic and actor reaches the goal in the fewest steps, N = 9", "steps at 9",
+     "GT on critic and actor", EVERY_ROW, "as at N = 6 (the curriculum's network on 9)"),
     ("RMADDPG earns more than MADDPG, where memory matters", "reward", "RMADDPG, memory world",
      ["MADDPG, memory world"], "a GRU in every network, on the world of targets every 25 steps"),
     ("The RNN earns more than no RNN, in the graph transformer, where memory matters", "reward",
