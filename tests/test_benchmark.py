@@ -340,6 +340,16 @@ def test_a_claims_verdict_reads_the_means_and_the_spread(
     assert claims.verdict(better, others, higher_is_better) == expected
 
 
+def test_the_step_claims_weigh_the_full_method_against_every_row_of_the_papers_table():
+    """The paper's Table 1 has the full method fastest of all its rows at 3, 6 and 9 agents: a
+    claim at scale read against MADDPG and RMADDPG alone, which fail there, could only hold."""
+    step_claims = [c for c in claims.CLAIMS if c[1].startswith("steps at")]
+    assert [metric for _, metric, *_ in step_claims] == ["steps at 3", "steps at 6", "steps at 9"]
+    for _, _, better, worse, _ in step_claims:
+        assert [better, *worse] == ["GT on critic and actor", *claims.EVERY_ROW]
+        assert set(worse) == set(rows.TABLE_1[:6]) - {better}
+
+
 def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
     """MADDPG at N = 3: a round (1024 samples, three critics and actors) costs more than the 100
     env steps of acting between two rounds, as every script here is bound by its updates."""
