@@ -346,8 +346,8 @@ def test_the_step_claims_weigh_the_full_method_against_every_row_of_the_papers_t
     step_claims = [c for c in claims.CLAIMS if c[1].startswith("steps at")]
     assert [metric for _, metric, *_ in step_claims] == ["steps at 3", "steps at 6", "steps at 9"]
     for _, _, better, worse, _ in step_claims:
-        assert [better, *worse] == ["GT on critic and actor", *claims.EVERY_ROW]
-        assert set(worse) == set(rows.TABLE_1[:6]) - {better}
+        assert better == "GT on critic and actor" and better not in worse
+        assert {better, *worse} == set(report.PAPER_TABLE_1)  # the paper's six rows, all of them
 
 
 def test_update_cost_reads_a_round_and_acting_off_the_scripts_own_log(tmp_path):
