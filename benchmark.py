@@ -30,14 +30,10 @@ them).
 import argparse
 import os
 import sys
+import tempfile
 
-from benchmarking import cost, memory, report, rows, sweep, tables
-
-
-def fail(message):
-    """Bad input ends with one sentence and exit status 2, without argparse's usage block."""
-    print(f"benchmark.py: error: {message}", file=sys.stderr)
-    sys.exit(2)
+from benchmarking import cost, fail, memory, report, rows, sweep, tables
+from training_run import write_text
 
 
 def count(text):
@@ -87,7 +83,24 @@ def parse_args(argv):
     args = parser.parse_args(argv)
     if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
         fail(f"--output-dir {args.output_dir} is a file, not a folder for the runs")
+    if args.results:
+        writable_file(args.results)
     return args
+
+
+def writable_file(path):
+    """--results names a file this process can write, in a folder that exists (checked by writing
+    a scratch file beside it), or the sweep stops here with one sentence."""
+    if os.path.isdir(path):
+        fail(f"--results {path} is a folder: give the report's file name, e.g. RESULTS.md")
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        fail(f"--results {path} cannot be written: {error.strerror or error}")
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        fail(f"--results {path} cannot be written: permission denied")
 
 
 def main(argv=None):
@@ -121,8 +134,7 @@ def main(argv=None):
                            [v for v in variants if v in args.variants])
     text = tables.table(args, [v for v in args.variants if v in rows.TABLE_1], args.seeds)
     memory_text = tables.memory_table(args, args.seeds)
-    with open(os.path.join(args.output_dir, "table.md"), "w") as f:
-        f.write(text + "\n\n" + memory_text + "\n")
+    write_text(os.path.join(args.output_dir, "table.md"), text + "\n\n" + memory_text + "\n")
     print(text + "\n\n" + memory_text)
     print(f"table and curves written to {args.output_dir}")
     if args.results:

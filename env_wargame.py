@@ -25,13 +25,14 @@ collision, else -sum_targets min_i |p_i - g_target|, the same detection term.
 beta defaults to N times the arena's diagonal, the smallest value for which
 colliding is never better than not colliding: a collision costs more as N grows
 and being on a target pays nothing, so on many UAVs Eq. (10) asks them to stop
-short of their targets. `assigned_goals=True` gives UAV i the target i instead.
+short of their targets.
 
 By default (`share_covered=True`) each target slot flags a target that a nearer
 teammate covers and lists such targets last, so a UAV sees the targets left.
 With `target_report_every=k` the targets reach the observations only every k
-steps (a reconnaissance update): a UAV must remember them; `info["full_obs"]` has
-them all, the state centralised critics may read in training, and the oracle,
+steps (a reconnaissance update): a UAV must remember them; `info["critic_obs"]`
+is each UAV's observation with its target slots filled at every step, what the
+centralised critics may read in training (the same array as obs when k = 1); the oracle,
 which sees every target, is a full-information bar.
 
 The arena's side grows as sqrt(N / 3), so that the density of UAVs, targets and
@@ -61,6 +62,7 @@ import functools
 import itertools
 import math
 import os
+import sys
 import time
 
 import numpy as np
@@ -75,6 +77,9 @@ EVAL_SEED = 1_000_003
 REWARDS = ("eq10", "coverage")
 """the reward's forms: Eq. (10) as the paper prints it, and one that pays for covering a target"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
+MAX_COPIES = 4096
+"""the most copies of the world one Space holds: a reset rebuilds the Space, whose cost grows with
+the square of the copies (2,000 copies: 0.8 s, 4,000: 2.9 s, 20,000: 320 s)"""
 """the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
 
 
@@ -90,13 +95,13 @@ class WargameEnv:
     """per UAV: thrust x, thrust y, climb rate, each in [-1, 1]"""
 
     def __init__(self, num_agents=3, num_radars=None, num_envs=1, max_steps=25, seed=None, *,
-                 assigned_goals=False, arena_size=1.0, comm_range=1.0, comm_neighbours=2,
-                 sensor_range=1.0, k_targets=3, k_mates=2, k_radars=2, uav_radius=0.05,
-                 goal_radius=0.1, max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5,
-                 z_min=0.1, z_max=1.0, z_separation=0.1, radar_range_low=0.2,
-                 radar_range_high=0.7, detect_penalty=0.1, reward="coverage", beta=None,
-                 collision_price=2.0, cover_bonus=1.0, share_covered=True,
-                 target_report_every=1, dt=0.1, substeps=None):
+                 arena_size=1.0, comm_range=1.0, comm_neighbours=2, sensor_range=1.0,
+                 k_targets=3, k_mates=2, k_radars=2, uav_radius=0.05, goal_radius=0.1,
+                 max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5, z_min=0.1,
+                 z_max=1.0, z_separation=0.1, radar_range_low=0.2, radar_range_high=0.7,
+                 detect_penalty=0.1, reward="coverage", beta=None, collision_price=2.0,
+                 cover_bonus=1.0, share_covered=True, target_report_every=1, dt=0.1,
+                 substeps=None):
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
@@ -109,6 +114,8 @@ class WargameEnv:
         for name, value in positive.items():
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if num_envs > MAX_COPIES:
+            raise ValueError(f"num_envs must be at most {MAX_COPIES} (MAX_COPIES), got {num_envs}")
         if num_radars is None:
             num_radars = max(1, round(2 * num_agents / 3))  # 2 radars per 3 UAVs at every N
         if not isinstance(num_radars, (int, np.integer)) or num_radars < 0:
@@ -119,7 +126,6 @@ class WargameEnv:
             raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         self.num_agents, self.num_radars = num_agents, num_radars
         self.num_envs, self.max_steps = num_envs, max_steps
-        self.assigned_goals = assigned_goals
         self.k_targets, self.k_mates, self.k_radars = k_targets, k_mates, k_radars
         self.arena_half = arena_size * math.sqrt(num_agents / 3)  # half the side; area grows with N
         self.comm_range, self.comm_neighbours = comm_range, comm_neighbours
@@ -188,7 +194,7 @@ class WargameEnv:
         self._collisions = np.zeros(self.num_envs, dtype=np.int64)
         m = self._measure()
         info = self._info(m)
-        obs, info["full_obs"] = self._observe(m)
+        obs, info["critic_obs"] = self._observe(m)
         return obs, info
 
     def step(self, actions):
@@ -220,18 +226,15 @@ class WargameEnv:
 
         m = self._measure()
         info = self._info(m)
-        if self.assigned_goals:
-            coverage_cost = m["own_target_dist"].sum(axis=-1)
-            covered = info["at_goal"].sum(axis=-1)
-        else:  # E_c read per target: the distance from each target to its nearest UAV
-            coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
-            covered = (m["target_dist"] < self.goal_radius).any(axis=1).sum(axis=-1)
+        # E_c read per target: the distance from each target to its nearest UAV
+        coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
+        covered = (m["target_dist"] < self.goal_radius).any(axis=1).sum(axis=-1)
         team_reward = self.team_reward(coverage_cost, covered, self._collisions,
                                        info["detected"].sum(axis=-1))
         rewards = np.repeat(team_reward[:, None], N, axis=1).astype(np.float32)  # shared by all
         terminated = np.zeros(E, dtype=bool)  # a time limit is not a terminal state
         truncated = np.full(E, self._t >= self.max_steps)
-        obs, info["full_obs"] = self._observe(m)
+        obs, info["critic_obs"] = self._observe(m)
         return obs, rewards, terminated, truncated, info
 
     def team_reward(self, coverage_cost, covered, collisions, detected):
@@ -322,8 +325,6 @@ class WargameEnv:
         radar_range = self.radar_range_low + (self.radar_range_high - self.radar_range_low) * height
         m["height"] = height
         m["seen_by_radar"] = m["radar_dist"] < radar_range[..., None]  # [E, N, M]
-        idx = np.arange(self.num_agents)
-        m["own_target_dist"] = m["target_dist"][:, idx, idx]  # [E, N]: UAV i to target i
         return m
 
     def _info(self, m):
@@ -334,26 +335,19 @@ class WargameEnv:
             kept = np.zeros_like(adj)
             np.put_along_axis(kept, by_distance[..., : self.comm_neighbours], True, axis=-1)
             adj &= kept  # adj[e, i, j]: UAV i hears UAV j (no longer symmetric)
-        if self.assigned_goals:
-            at_goal = m["own_target_dist"] < self.goal_radius
-            success = at_goal.all(axis=-1)
-        else:
-            covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
-            at_goal, success = covering.any(axis=2), covering.any(axis=1).all(axis=-1)
+        covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
+        at_goal, success = covering.any(axis=2), covering.any(axis=1).all(axis=-1)
         pos = np.concatenate([self.xy, self.z[..., None]], axis=-1).astype(np.float32)
         return {"adj": adj, "pos": pos, "collisions": self._collisions.copy(),
                 "detected": m["seen_by_radar"].any(axis=-1), "at_goal": at_goal, "success": success}
 
     def _observe(self, m):
-        """What each UAV sees [E, N, obs_dim], and the same with every target in (full_obs)."""
+        """What each UAV sees [E, N, obs_dim], and the same with its target slots filled whether or
+        not the targets were reported this step (critic_obs)."""
         E, N = self.num_envs, self.num_agents
         own = np.concatenate([self.xy / self.arena_half, m["height"][..., None],
                               self.vel / self.max_speed], axis=-1)
-        if self.assigned_goals:  # only the UAV's own target, in the first slot
-            targets = self._nearest(self.targets[:, :, None] - self.xy[:, :, None],
-                                    m["own_target_dist"][..., None],
-                                    np.ones((E, N, 1), dtype=bool), self.k_targets)
-        elif self.share_covered:  # targets a nearer teammate covers go last, flagged
+        if self.share_covered:  # targets a nearer teammate covers go last, flagged
             covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
             nearer = m["target_dist"][:, None] < m["target_dist"][:, :, None]  # [E, i, j, target]
             taken = (covering[:, None] & nearer).any(axis=2)  # [E, i, target]: such a j is on it
@@ -363,8 +357,6 @@ class WargameEnv:
         else:
             targets = self._nearest(m["to_target"], m["target_dist"],
                                     np.ones((E, N, N), dtype=bool), self.k_targets)
-        if self.share_covered and self.assigned_goals:  # the own target is never another's
-            targets = np.insert(targets, 2, 0.0, axis=-1)
         mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self, self.k_mates)
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
@@ -410,11 +402,8 @@ class WargameEnv:
         low to stay under the radar horizon, and stacks UAVs that close in on
         each other at separate altitudes.
         """
-        if self.assigned_goals:
-            goal = self.targets
-        else:
-            match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
-            goal = np.take_along_axis(self.targets, match[..., None], axis=1)
+        match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
+        goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
         desired_speed = np.minimum(self.max_speed, 2.5 * dist)  # slows down within 0.4 of the goal
@@ -579,7 +568,7 @@ def decision_ms(act_fn, num_agents, steps, **env_kwargs):
         return actions
 
     rollout(env, timed, EVAL_SEED)
-    return 1000 * float(np.mean(timings[1:]))  # the first call pays torch's warm-up
+    return 1000 * float(np.mean(timings[1:] or timings))  # the first call pays torch's warm-up
 
 
 # ---------------------------------------------------------------------- the episode picture
@@ -670,15 +659,22 @@ def _print_baselines(agent_counts, episodes):
                   f"{steps:>14} {s['collisions']:>10.2f}")
 
 
+def _fail(message):
+    """Bad input ends the demo with one sentence and exit status 2, without a usage block."""
+    print(f"env_wargame.py: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 def _main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.error = _fail
     parser.add_argument("--benchmark", action="store_true",
                         help="print env steps/s for N = 3, 6, 9 and 1, 16, 64 copies")
     parser.add_argument("--episodes", type=int, default=100, help="episodes per baseline")
     parser.add_argument("--picture", default="runs/env_demo.png", help="the oracle's episode, here")
     args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes must be positive, got {args.episodes}")
+    if not 1 <= args.episodes <= MAX_COPIES:
+        _fail(f"--episodes must be in [1, {MAX_COPIES}], got {args.episodes}")
     if args.benchmark:
         print("env steps/s (random actions, observations, rewards and info built, no rendering)")
         print(f"{'N':>3} {'num_envs':>9} {'steps/s':>10}")
@@ -689,7 +685,10 @@ def _main():
     _print_baselines((3, 6, 9), args.episodes)
     env = WargameEnv(num_agents=3, max_steps=100)
     oracle = rollout(env, lambda obs, info: env.oracle_actions(), EVAL_SEED, record_frames=True)
-    picture = render_episode(oracle["frames"], args.picture, title="oracle, N = 3")
+    try:
+        picture = render_episode(oracle["frames"], args.picture, title="oracle, N = 3")
+    except OSError as error:
+        _fail(f"cannot write the picture {args.picture}: {error.strerror or error}")
     print(f"oracle episode picture: {picture}")
     print(f"env speed, N = 3: {measure_speed(3, 1):.0f} env-steps/s at 1 copy, "
           f"{measure_speed(3, 16):.0f} at 16")

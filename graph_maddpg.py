@@ -4,14 +4,9 @@ MADDPG whose actor and critic are graph convolutions Y = sum_k S^k X H_k (Khan e
 et al.'s filters) over the UAVs; one set of weights serves every UAV, so it acts for any N.
 """
 
-import argparse
 import copy
 import dataclasses
-import math
-import os
-import re
 import sys
-import time
 
 import numpy as np
 import torch
@@ -22,6 +17,7 @@ import training_run
 
 VARIANT = "graph_maddpg"
 SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs (graph variants)
+NETWORK_ARGS = ("hidden_dim", "graph_taps")  # Args that shape the networks
 
 
 @dataclasses.dataclass
@@ -180,50 +176,9 @@ def make_policy(actor, device):
     return act_fn
 
 
-# TRY NOT TO MODIFY: the command line
-def fail(message):  # bad input ends the script with one sentence, never a traceback
-    training_run.refuse(VARIANT, message)
-
-
-def parse_args(argv=None):
-    """A --kebab-case flag per Args field (booleans: --flag / --no-flag), its docstring the help."""
-    docs = dict(re.findall(r'\n    (\w+): .*\n    """(.*)"""', open(__file__).read()))  # name: help
-    parser = argparse.ArgumentParser(description=__doc__, argument_default=argparse.SUPPRESS)
-    parser.error = fail
-    fields = {f.name: f for f in dataclasses.fields(Args)}
-    for name, field in fields.items():
-        kind = {bool: {"action": argparse.BooleanOptionalAction},
-                tuple[int, ...]: {"type": int, "nargs": "*"}}.get(field.type, {"type": field.type})
-        parser.add_argument("--" + name.replace("_", "-"), **kind,
-                            help=f"{docs[name]} (default: {field.default})".replace("%", "%%"))
-    given = vars(parser.parse_args(argv))
-    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
-    if given.get("eval_only") and not given.get("checkpoint"):
-        fail("--eval-only needs --checkpoint PATH")
-    path = given.get("checkpoint") if given.get("eval_only") else given.get("init_from")
-    # the checkpoint's arguments are the defaults of --eval-only and --init-from: a flag typed wins
-    saved = training_run.load_checkpoint(path, VARIANT)["args"] if path else {}
-    saved = {k: v for k, v in saved.items() if k in fields}
-    args = Args(**(saved | given))
-    for name, field in fields.items():  # a checkpoint's values too: its file may hold anything
-        need = training_run.requirement(name, field.type, getattr(args, name))
-        if need:
-            whence = f" (the value in {path})" if name in saved and name not in given else ""
-            fail(f"--{name.replace('_', '-')} must be {need}, got {getattr(args, name)!r}{whence}")
-    if saved and not SIZE_AGNOSTIC and args.num_agents != saved["num_agents"]:
-        fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {VARIANT}.py acts "
-             f"for that many only (graph_maddpg.py can act for any number)")
-    if args.eval_num_agents and not SIZE_AGNOSTIC:
-        fail(f"{VARIANT}.py cannot evaluate on other UAV counts: --num-agents sets its input size")
-    if not args.batch_size <= args.learning_starts <= args.buffer_size:
-        fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
-             f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
-    return args
-
-
 if __name__ == "__main__":
-    # TRY NOT TO MODIFY: seeding, device, the world
-    args = parse_args()
+    # TRY NOT TO MODIFY: the command line, seeding, device, the world
+    args = training_run.parse_args(__file__, Args, SIZE_AGNOSTIC, NETWORK_ARGS)
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(args.torch_deterministic)
     torch.set_num_threads(args.threads)
@@ -244,52 +199,34 @@ if __name__ == "__main__":
               "target_critic": target_critic}
     optimizers = {"actor_optimizer": actor_optimizer, "critic_optimizer": critic_optimizer}
 
-    # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops
+    # TRY NOT TO MODIFY: --eval-only evaluates a checkpoint and stops; --init-from starts from one
+    run = training_run.TrainingRun(args, VARIANT, models | optimizers,
+                                   lambda: make_policy(actor, device))
     if args.eval_only:
-        training_run.load_checkpoint(args.checkpoint, VARIANT, models)
-        run_dir = training_run.make_run_folder(args, VARIANT)
-        training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
+        run.evaluate()
         sys.exit(0)
-
-    # TRY NOT TO MODIFY: --init-from starts from a checkpoint's networks; one of this N resumes
-    done_before = (0, 0, 0)  # episodes, env steps and update rounds of the run this one goes on
-    if args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized everywhere
-        saved = training_run.load_checkpoint(args.init_from, VARIANT, models | optimizers)
-        for optimizer, lr in [(actor_optimizer, args.actor_lr), (critic_optimizer, args.critic_lr)]:
-            optimizer.param_groups[0]["lr"] = lr  # the rate of this run, not the checkpoint's
-        if saved["args"]["num_agents"] == N:  # go on where that run stopped
-            done_before = tuple(saved["trained_for"])
-        print(f"from {args.init_from}, episode {done_before[0]}: the replay buffer refills first")
 
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
-                  "full_obs": ((N, obs_dim), np.float32),  # x of Eq. (6): o, every target in
-                  "next_full_obs": ((N, obs_dim), np.float32),
+                  "critic_obs": ((N, obs_dim), np.float32),  # o with every target in: critics' x
+                  "next_critic_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool)}  # the comm graph moves: both
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
-    transition_bytes = sum(math.prod(s) * np.dtype(t).itemsize for s, t in transition.values())
-    need = args.buffer_size * transition_bytes
-    if need > training_run.memory_bytes():
-        fail(f"--buffer-size {args.buffer_size} needs {need / 2**30:,.1f} GiB of memory, more than "
-             f"this machine's {training_run.memory_bytes() / 2**30:.1f} GiB")
-    buffer = {key: np.zeros((args.buffer_size, *s), dtype=t) for key, (s, t) in transition.items()}
+    buffer = run.replay_buffer(transition)
     buffer_pos, buffer_filled = 0, 0
-    run_dir = training_run.make_run_folder(args, VARIANT)  # every check passed: from here it writes
+    run.begin()  # every check passed: the run folder, progress.csv and the stop signals from here
 
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
-    (episodes_done, global_step, update_rounds), steps_since_update = done_before, 0
+    (episodes_done, global_step, update_rounds), steps_since_update = run.done_before, 0
     critic_loss = actor_loss = torch.tensor(float("nan"))
-    diverged = False  # a non-finite loss or action: the run stops and says so
-    log = training_run.RunLog(run_dir, VARIANT, N, args.total_episodes, done_before)
-    while episodes_done < args.total_episodes and not log.stop_signals:
+    while episodes_done < args.total_episodes:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
-        episode_return, episode_collisions = np.zeros((E, N)), np.zeros(E)
-        episode_detections, episode_success = np.zeros(E), np.zeros(E, dtype=bool)
+        episode = training_run.EpisodeTally(E, N)  # returns, collisions, ... for progress.csv
 
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
@@ -303,20 +240,18 @@ if __name__ == "__main__":
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
 
             # TRY NOT TO MODIFY: step the world and count the episode
-            if not np.isfinite(actions).all():  # the actor diverged: the row below stops the run
+            if run.should_stop(actions):  # Ctrl-C, SIGTERM or a non-finite action: stop here
                 break
             next_obs, rewards, terminated, truncated, next_info = env.step(actions)
             global_step += E
-            episode_return += rewards
-            episode_collisions += next_info["collisions"]
-            episode_detections += next_info["detected"].sum(axis=-1)
-            episode_success |= next_info["success"]
+            episode.add(rewards, next_info)
 
             # ALGO LOGIC: store (o, a, r, o') of every copy; a time limit is no termination
             slots = (buffer_pos + np.arange(E)) % args.buffer_size
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
                                "next_obs": next_obs, "terminated": terminated,
-                               "full_obs": info["full_obs"], "next_full_obs": next_info["full_obs"],
+                               "critic_obs": info["critic_obs"],
+                               "next_critic_obs": next_info["critic_obs"],
                                "adj": info["adj"], "next_adj": next_info["adj"]}.items():
                 buffer[key][slots] = value
             buffer_pos = (buffer_pos + E) % args.buffer_size
@@ -333,10 +268,10 @@ if __name__ == "__main__":
                 with torch.no_grad():  # obs [batch, N, obs_dim], actions [batch, N, act_dim]
                     next_graph = normalized_adjacency(batch["next_adj"], device)  # [batch, N, N]
                     next_actions, _ = target_actor(batch["next_obs"], next_graph)  # a'_j, every j
-                    next_q = target_critic(batch["next_full_obs"], next_actions)  # [batch, N]
+                    next_q = target_critic(batch["next_critic_obs"], next_actions)  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q = critic(batch["full_obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N)
+                q = critic(batch["critic_obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N)
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -345,7 +280,7 @@ if __name__ == "__main__":
 
                 comm_graph = normalized_adjacency(batch["adj"], device)  # [batch, N, N]
                 new_actions, pre_tanh = actor(batch["obs"], comm_graph)  # [batch, N, act_dim]
-                q_new = critic.q_own_action(batch["full_obs"], batch["actions"],
+                q_new = critic.q_own_action(batch["critic_obs"], batch["actions"],
                                             new_actions)  # Eq. (8)
                 actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
                 actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
@@ -363,30 +298,11 @@ if __name__ == "__main__":
 
         # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
         losses = (critic_loss, actor_loss)
-        if not np.isfinite(actions).all() or (update_rounds and not torch.isfinite(sum(losses))):
-            diverged = True
+        if run.should_stop(actions, losses, update_rounds):  # the episode in progress is not logged
             break
         episodes_done += E
-        log.row(episodes_done, global_step, episode_return, episode_collisions, episode_detections,
-                episode_success, losses, update_rounds)
+        run.row(episodes_done, global_step, episode, losses, update_rounds)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
-    log.close()  # from here Ctrl-C stops the script as usual
-    training_run.plot_progress(log.path, os.path.join(run_dir, "learning_curve.png"))
-    if diverged:  # networks with NaN or inf weights are not worth a model.pt
-        fail(f"training diverged by update round {update_rounds} (a non-finite loss or action): "
-             f"no model saved, progress.csv and learning_curve.png up to episode {episodes_done} "
-             f"are in {run_dir}; smaller learning rates may hold")
-    model_path = os.path.join(run_dir, "model.pt")
-    state = {"variant": VARIANT, "args": dataclasses.asdict(args),
-             "trained_for": (episodes_done, global_step, update_rounds)}
-    torch.save(state | {k: m.state_dict() for k, m in (models | optimizers).items()},
-               model_path + ".tmp")
-    os.replace(model_path + ".tmp", model_path)  # a crash never leaves half a checkpoint
-    print(f"{episodes_done} episodes, {global_step} env steps, {update_rounds} update rounds "
-          f"in {time.time() - log.start:.0f} s; run folder {run_dir}")
-    if log.stop_signals:
-        print(f"interrupted: model, progress.csv and learning_curve.png saved in {run_dir}; "
-              f"evaluate them with\n  python {VARIANT}.py --eval-only --checkpoint {model_path}")
-        sys.exit(130)
-    training_run.evaluate(run_dir, lambda: make_policy(actor, device), args, VARIANT)
+    run.save(episodes_done, global_step, update_rounds)  # ends here after Ctrl-C or a divergence
+    run.evaluate()

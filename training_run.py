@@ -1,19 +1,24 @@
-"""What the four scripts share around training: the rules of their Args, their checkpoints, a run's
-folder and what it writes there.
+"""The plumbing the four scripts share, so that each of them reads as its algorithm: the command
+line (Args from flags and a checkpoint), --eval-only and --init-from, the replay buffer's memory
+check, a run's folder and what it writes there, and how a run stops.
 
 A run folder `<output_dir>/<exp_name>__<seed>__<time>` receives args.json, progress.csv (a row per
 batch of episodes, with a progress bar beside it), learning_curve.png, model.pt, eval.json and the
-evaluation's pictures. Ctrl-C and SIGTERM are noted here and end training after the episode in
-progress. No algorithm lives here: the replay buffer, the noise and the updates are in each script,
-the rules and the score in env_wargame.py.
+evaluation's pictures. Ctrl-C and SIGTERM are only noted, and training stops at the next step; the
+model is saved before the signals get their usual meaning back. No algorithm lives here: the
+networks, the buffer's fields, the noise and the updates are in each script, the rules and the
+score in env_wargame.py.
 """
 
+import argparse
+import ast
 import csv
 import dataclasses
 import json
 import math
 import os
 import re
+import shlex
 import signal
 import sys
 import time
@@ -27,6 +32,18 @@ import env_wargame
 PROGRESS_COLUMNS = ["episode", "global_step", "team_return", "collisions", "detections", "success",
                     "critic_loss", "actor_loss", "sps", "wall_time"]
 """progress.csv's columns; return_agent_<i> of each UAV follow team_return"""
+RUN_FIELDS = ("exp_name", "output_dir", "eval_only", "checkpoint", "init_from")
+"""the Args that say what a command does and where it writes, not what was trained: a checkpoint's
+values of these are never taken"""
+WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False, "target_report_every": 1}
+"""the world a checkpoint written before these Args fields existed was trained on"""
+
+
+# ---------------------------------------------------------------------- the command line
+def refuse(variant, message):
+    """Bad input ends a script with one sentence and exit status 2, never a traceback."""
+    print(f"{variant}.py: error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def requirement(name, kind, value):
@@ -36,8 +53,8 @@ def requirement(name, kind, value):
     if kind is bool:
         return None if type(value) is bool else "true or false"
     if kind is str and name == "exp_name":  # the name of a folder inside --output-dir
-        plain = type(value) is str and re.fullmatch(r"[\w.-]+", value) and value.strip(".")
-        return None if plain else "a plain folder name (letters, digits, '_', '-', '.')"
+        plain = type(value) is str and re.fullmatch(r"[\w.-]{1,200}", value) and value.strip(".")
+        return None if plain else "a plain folder name (at most 200 letters, digits, '_', '-', '.')"
     if kind is str and name == "reward":
         return None if value in env_wargame.REWARDS else f"one of {', '.join(env_wargame.REWARDS)}"
     if kind is str:
@@ -47,6 +64,9 @@ def requirement(name, kind, value):
         return None if plain else "positive integers"
     if kind is int and name == "seed":  # what numpy and torch both take
         return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
+    if kind is int and name in ("num_envs", "eval_episodes"):  # copies of the world in one space
+        most = env_wargame.MAX_COPIES
+        return None if type(value) is int and 1 <= value <= most else f"an integer in [1, {most}]"
     if kind is int:
         return None if type(value) is int and value >= 1 else "a positive integer"
     if not (type(value) in (int, float) and math.isfinite(value) and value >= 0):
@@ -56,18 +76,76 @@ def requirement(name, kind, value):
     return "in [0, 1]" if name == "gamma" and value > 1 else None
 
 
-def refuse(variant, message):
-    """Bad input ends a script with one sentence and exit status 2, never a traceback."""
-    print(f"{variant}.py: error: {message}", file=sys.stderr)
-    sys.exit(2)
+def read_script(path):
+    """A script's docstring and the docstring under each field of its Args: the flags' help."""
+    with open(path) as f:
+        tree = ast.parse(f.read())
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args").body
+    return ast.get_docstring(tree), {
+        field.target.id: doc.value.value for field, doc in zip(body, body[1:])
+        if isinstance(field, ast.AnnAssign) and isinstance(doc, ast.Expr)}
 
 
-WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False, "target_report_every": 1}
-"""the world a checkpoint written before these Args fields existed was trained on"""
+def parse_args(script, Args, size_agnostic, network_args, argv=None):
+    """Args of the script at path `script` from the command line: a --kebab-case flag per field
+    (booleans: --flag / --no-flag), its docstring the help. With --eval-only or --init-from, the
+    checkpoint's values of the fields that describe the training are the defaults (a flag typed
+    wins), except `network_args`, which built its networks: those a flag may not change. Bad input
+    ends in one sentence."""
+
+    variant = os.path.splitext(os.path.basename(script))[0]
+
+    def fail(message):
+        refuse(variant, message)
+
+    description, docs = read_script(script)
+    parser = argparse.ArgumentParser(description=description, argument_default=argparse.SUPPRESS)
+    parser.error = fail
+    fields = {f.name: f for f in dataclasses.fields(Args)}
+    for name, field in fields.items():
+        kind = {bool: {"action": argparse.BooleanOptionalAction},
+                tuple[int, ...]: {"type": int, "nargs": "*"}}.get(field.type, {"type": field.type})
+        parser.add_argument(flag(name), **kind,
+                            help=f"{docs[name]} (default: {field.default})".replace("%", "%%"))
+    given = vars(parser.parse_args(argv))
+    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
+    if given.get("eval_only") and not given.get("checkpoint"):
+        fail("--eval-only needs --checkpoint PATH")
+    if given.get("checkpoint") and not given.get("eval_only"):
+        fail("--checkpoint is read by --eval-only only (to train on from a model.pt: --init-from)")
+    if given.get("eval_only") and given.get("init_from"):
+        fail("--eval-only trains nothing, so it takes no --init-from")
+    path = given.get("checkpoint") or given.get("init_from")
+    saved = load_checkpoint(path, variant)["args"] if path else {}
+    saved = {k: v for k, v in saved.items() if k in fields and k not in RUN_FIELDS}
+    for name in network_args:
+        if name in given and name in saved and given[name] != saved[name]:
+            fail(f"{flag(name)} {given[name]} differs from the {saved[name]} that the networks in "
+                 f"{path} were built with")
+    args = Args(**(saved | given))
+    for name, field in fields.items():  # a checkpoint's values too: its file may hold anything
+        need = requirement(name, field.type, getattr(args, name))
+        if need:
+            whence = f" (the value in {path})" if name in saved and name not in given else ""
+            fail(f"{flag(name)} must be {need}, got {getattr(args, name)!r}{whence}")
+    if saved and not size_agnostic and args.num_agents != saved["num_agents"]:
+        fail(f"the checkpoint was trained with {saved['num_agents']} UAVs and {variant}.py acts "
+             f"for that many only (graph_maddpg.py can act for any number)")
+    if args.eval_num_agents and not size_agnostic:
+        fail(f"{variant}.py cannot evaluate on other UAV counts: --num-agents sets its input size")
+    if not args.batch_size <= args.learning_starts <= args.buffer_size:
+        fail(f"--batch-size {args.batch_size}, --learning-starts {args.learning_starts} and "
+             f"--buffer-size {args.buffer_size} must be in that order, or no update could run")
+    return args
 
 
-def load_checkpoint(path, variant, models=None):
-    """A model.pt of this variant's script: its args, and the state dicts loaded into `models`
+def flag(name):
+    return "--" + name.replace("_", "-")
+
+
+# ---------------------------------------------------------------------- checkpoints
+def load_checkpoint(path, variant, modules=None):
+    """A model.pt of this variant's script: its args, and the state dicts loaded into `modules`
     (networks, optimizers) when given. Anything else ends the script with one sentence."""
     if not os.path.isfile(path):
         refuse(variant, f"checkpoint {path} does not exist")
@@ -85,12 +163,251 @@ def load_checkpoint(path, variant, models=None):
     if saved["variant"] != variant:
         refuse(variant, f"{path} was trained by {saved['variant']}.py, not {variant}.py: use "
                         "that script")
-    try:
-        for name, model in (models or {}).items():
-            model.load_state_dict(saved[name])
-    except (KeyError, RuntimeError):
-        refuse(variant, f"{path} holds networks of another shape than these arguments build")
+    for name, module in (modules or {}).items():
+        if not all(torch.isfinite(t).all() for t in tensors(saved.get(name))):
+            refuse(variant, f"{path} holds non-finite values in its {name}: a diverged run's")
+        try:
+            module.load_state_dict(saved[name])
+        except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError):
+            refuse(variant, f"{path} holds a {name} of another shape than these arguments build")
     return saved
+
+
+def tensors(value):
+    """Every tensor inside a state dict (an optimizer's nests dicts and lists)."""
+    if isinstance(value, torch.Tensor):
+        yield value
+    elif isinstance(value, dict):
+        for item in value.values():
+            yield from tensors(item)
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            yield from tensors(item)
+
+
+# ---------------------------------------------------------------------- files
+def write_atomically(path, write):
+    """write(tmp_path), then a rename onto `path`: a crash leaves the old file or the new one,
+    never half of one. A .tmp left by a killed write is overwritten by the next."""
+    tmp = path + ".tmp"
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_text(path, text):
+    """A text file, written whole or not at all (write_atomically)."""
+    def write(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    write_atomically(path, write)
+
+
+def write_json(path, value):
+    """JSON that a strict reader parses: a NaN or infinite float is written as null."""
+    def finite(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        return [finite(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+    write_text(path, json.dumps(finite(value), indent=2, allow_nan=False))
+
+
+def make_folder(output_dir, exp_name, seed, args):
+    """A new run folder inside output_dir, never one that exists (two runs started in the same
+    second get `__2`, ...), with args.json in it. Raises OSError when output_dir cannot hold it,
+    and then leaves no folder behind that it made."""
+    base = os.path.join(output_dir, f"{exp_name}__{seed}__{int(time.time())}")
+    missing, parent = [], os.path.abspath(output_dir)
+    while not os.path.exists(parent):
+        missing.append(parent)
+        parent = os.path.dirname(parent)
+    run_dir, attempt = base, 1
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+        while True:
+            try:
+                os.mkdir(run_dir)  # atomic: of two runs racing for one name, one gets it
+                break
+            except FileExistsError:
+                attempt += 1
+                run_dir = f"{base}__{attempt}"
+    except OSError:
+        for folder in missing:  # innermost first
+            if os.path.isdir(folder) and not os.listdir(folder):
+                os.rmdir(folder)
+        raise
+    write_json(os.path.join(run_dir, "args.json"), args)
+    return run_dir
+
+
+def memory_bytes():
+    """This machine's physical memory, infinite where the system does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # Windows has no sysconf
+        return float("inf")
+
+
+# ---------------------------------------------------------------------- a training run
+class EpisodeTally:
+    """What progress.csv records of the episodes in progress, one per env copy."""
+
+    def __init__(self, num_envs, num_agents):
+        self.returns, self.collisions = np.zeros((num_envs, num_agents)), np.zeros(num_envs)
+        self.detections, self.success = np.zeros(num_envs), np.zeros(num_envs, dtype=bool)
+
+    def add(self, rewards, info):
+        """One step's rewards [E, N] and the world's info of it."""
+        self.returns += rewards
+        self.collisions += info["collisions"]
+        self.detections += info["detected"].sum(axis=-1)
+        self.success |= info["success"]
+
+
+class TrainingRun:
+    """One command of a script: its checkpoint (--eval-only, --init-from), its run folder, its
+    progress.csv and bar, its stop, the saved model and the evaluation.
+
+    modules: the networks and optimizers by the names model.pt keeps them under;
+    policy_factory() gives the noise-free act_fn(obs, info) that evaluation runs."""
+
+    def __init__(self, args, variant, modules, policy_factory):
+        self.args, self.variant, self.modules = args, variant, modules
+        self.policy_factory, self.run_dir, self.trained_from = policy_factory, None, args.init_from
+        self.done_before, self.rows_before = (0, 0, 0), []  # of the run this one goes on
+        self.stop_signals, self.diverged = [], False
+        if args.eval_only:
+            saved = load_checkpoint(args.checkpoint, variant, modules)
+            self.trained_from = saved["args"].get("init_from", "")
+        elif args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized
+            optimizers = [m for m in modules.values() if isinstance(m, torch.optim.Optimizer)]
+            rates = [[group["lr"] for group in o.param_groups] for o in optimizers]
+            saved = load_checkpoint(args.init_from, variant, modules)
+            for optimizer, lrs in zip(optimizers, rates):  # the rates of this run, not the saved
+                for group, lr in zip(optimizer.param_groups, lrs):
+                    group["lr"] = lr
+            if saved["args"]["num_agents"] == args.num_agents:  # go on where that run stopped
+                self.done_before = tuple(saved["trained_for"])
+                self.rows_before = earlier_rows(args.init_from, self.done_before[0])
+            print(f"from {args.init_from}, episode {self.done_before[0]}: the replay buffer "
+                  "refills first")
+
+    def replay_buffer(self, transition):
+        """An array of args.buffer_size rows per field of `transition` ({name: (shape, dtype)}),
+        refused with one sentence when it needs more than this machine's memory."""
+        row_bytes = sum(math.prod(shape) * np.dtype(kind).itemsize
+                        for shape, kind in transition.values())
+        need, have = self.args.buffer_size * row_bytes, memory_bytes()
+        if need > have:
+            refuse(self.variant, f"--buffer-size {self.args.buffer_size} needs "
+                                 f"{need / 2**30:,.1f} GiB of memory, more than this machine's "
+                                 f"{have / 2**30:.1f} GiB")
+        return {key: np.zeros((self.args.buffer_size, *shape), dtype=kind)
+                for key, (shape, kind) in transition.items()}
+
+    def begin(self):
+        """Every check has passed: the run folder, progress.csv (a resumed run's rows first) and
+        its bar; from here Ctrl-C and SIGTERM only note themselves (an exception raised inside
+        pymunk's C callbacks would be lost, and the run would go on)."""
+        self.run_dir = self.run_dir or make_run_folder(self.args, self.variant)
+        self.progress_path = os.path.join(self.run_dir, "progress.csv")
+        self.file = open(self.progress_path, "w", newline="")
+        self.writer = csv.writer(self.file)
+        returns = [f"return_agent_{i}" for i in range(self.args.num_agents)]
+        header = PROGRESS_COLUMNS[:3] + returns + PROGRESS_COLUMNS[3:]
+        self.writer.writerow(header)
+        rows = [row for row in self.rows_before if row.keys() == set(header)]
+        self.writer.writerows([row[column] for column in header] for row in rows)
+        self.start = time.time()
+        self.wall_before = float(rows[-1]["wall_time"]) if rows else 0.0
+        self.bar = tqdm(total=self.args.total_episodes, initial=self.done_before[0], unit="ep",
+                        desc=self.variant, dynamic_ncols=True)
+
+        def note(signum, frame):
+            self.stop_signals.append(signum)
+
+        self.handlers = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def should_stop(self, actions, losses=(), update_rounds=0):
+        """Whether training stops here: Ctrl-C or SIGTERM came, or an action, or a loss of an
+        update round of this run, is not finite (then it diverged)."""
+        computed = update_rounds > self.done_before[2]  # before its first round: the NaN it starts
+        if not np.isfinite(actions).all() or (computed and not torch.isfinite(sum(losses))):
+            self.diverged = True
+        return self.diverged or bool(self.stop_signals)
+
+    def row(self, episodes, global_step, tally, losses, update_rounds):
+        """A row of progress.csv for the episodes that just ended (an EpisodeTally)."""
+        wall = time.time() - self.start
+        sps = int((global_step - self.done_before[1]) / wall)
+        team_return = tally.returns[:, 0].mean()
+        self.writer.writerow([episodes, global_step, f"{team_return:.4f}",
+                              *[f"{r:.4f}" for r in tally.returns.mean(axis=0)],
+                              f"{tally.collisions.mean():.4f}", f"{tally.detections.mean():.4f}",
+                              f"{tally.success.mean():.4f}",
+                              *[f"{loss.item():.6f}" for loss in losses], sps,
+                              f"{self.wall_before + wall:.2f}"])
+        self.file.flush()
+        self.bar.update(episodes - self.bar.n)
+        self.bar.set_postfix(team_return=f"{team_return:.1f}",
+                             success=f"{tally.success.mean():.2f}", sps=sps, updates=update_rounds)
+
+    def save(self, episodes, global_step, update_rounds):
+        """model.pt and the learning curve, then the signals get their usual meaning back; after
+        Ctrl-C or SIGTERM the script ends here (exit 130), after a divergence with one sentence."""
+        self.bar.close()
+        self.file.close()
+        model_path = os.path.join(self.run_dir, "model.pt")
+        if not self.diverged:  # networks with NaN or inf weights are not worth a model.pt
+            state = {"variant": self.variant, "args": dataclasses.asdict(self.args),
+                     "trained_for": (episodes, global_step, update_rounds)}
+            state |= {name: module.state_dict() for name, module in self.modules.items()}
+            write_atomically(model_path, lambda tmp: torch.save(state, tmp))
+        plot_progress(self.progress_path, os.path.join(self.run_dir, "learning_curve.png"))
+        for stop, handler in self.handlers.items():
+            signal.signal(stop, handler)
+        if self.diverged:
+            refuse(self.variant, f"training diverged by update round {update_rounds} (a "
+                                 f"non-finite loss or action): no model saved, progress.csv and "
+                                 f"learning_curve.png up to episode {episodes} are in "
+                                 f"{self.run_dir}; smaller learning rates may hold")
+        print(f"{episodes} episodes, {global_step} env steps, {update_rounds} update rounds "
+              f"in {time.time() - self.start:.0f} s; run folder {self.run_dir}")
+        if self.stop_signals:
+            print(f"interrupted: model, progress.csv and learning_curve.png saved in "
+                  f"{self.run_dir}; evaluate them with\n  python {self.variant}.py --eval-only "
+                  f"--checkpoint {shlex.quote(model_path)}")
+            sys.exit(130)
+
+    def evaluate(self):
+        """The final evaluation (noise-free, env_wargame.evaluate) into eval.json; Ctrl-C during
+        it ends the script with one sentence, the model already saved."""
+        self.run_dir = self.run_dir or make_run_folder(self.args, self.variant)
+        try:
+            return evaluate(self.run_dir, self.policy_factory, self.args, self.variant,
+                            self.trained_from)
+        except KeyboardInterrupt:
+            print(f"{self.variant}.py: evaluation interrupted: no eval.json written in "
+                  f"{self.run_dir}", file=sys.stderr)
+            sys.exit(130)
+
+
+def earlier_rows(checkpoint, episodes):
+    """The rows of the progress.csv beside a checkpoint, up to its episode count: the start of a
+    resumed run's progress.csv. None when there is none or it cannot be read."""
+    path = os.path.join(os.path.dirname(checkpoint), "progress.csv")
+    try:
+        with open(path, newline="") as f:
+            return [row for row in csv.DictReader(f) if int(row["episode"]) <= episodes]
+    except (OSError, ValueError, KeyError, TypeError, csv.Error, UnicodeDecodeError):
+        return []
 
 
 def make_run_folder(args, variant):
@@ -104,71 +421,7 @@ def make_run_folder(args, variant):
                         f"{error.strerror or error}")
 
 
-def make_folder(output_dir, exp_name, seed, args):
-    """A new run folder inside output_dir, never one that exists (two runs started in the same
-    second get `__2`, ...), with args.json in it. Raises OSError when output_dir cannot hold it."""
-    base = os.path.join(output_dir, f"{exp_name}__{seed}__{int(time.time())}")
-    os.makedirs(output_dir, exist_ok=True)
-    run_dir, attempt = base, 1
-    while True:
-        try:
-            os.mkdir(run_dir)  # atomic: of two runs racing for one name, one gets it
-            break
-        except FileExistsError:
-            attempt += 1
-            run_dir = f"{base}__{attempt}"
-    with open(os.path.join(run_dir, "args.json"), "w") as f:
-        json.dump(args, f, indent=2)
-    return run_dir
-
-
-class RunLog:
-    """A training run's progress.csv, its progress bar, and its stop: Ctrl-C and `kill` (SIGINT,
-    SIGTERM: a scheduler's time limit too) only note themselves here, and the script stops after
-    the episode in progress (an exception raised inside pymunk's C callbacks would be lost, and the
-    run would go on)."""
-
-    def __init__(self, run_dir, variant, num_agents, total_episodes, done_before=(0, 0, 0)):
-        """done_before: (episodes, env steps, update rounds) of the run this one resumes."""
-        self.path, self.start = os.path.join(run_dir, "progress.csv"), time.time()
-        self.start_step = done_before[1]
-        self.file = open(self.path, "w", newline="")
-        self.writer = csv.writer(self.file)
-        returns = [f"return_agent_{i}" for i in range(num_agents)]
-        self.writer.writerow(PROGRESS_COLUMNS[:3] + returns + PROGRESS_COLUMNS[3:])
-        self.bar = tqdm(total=total_episodes, initial=done_before[0], unit="ep", desc=variant,
-                        dynamic_ncols=True)
-        self.stop_signals = []  # the signals received, in order
-
-        def note(signum, frame):
-            self.stop_signals.append(signum)
-
-        stops = (signal.SIGINT, signal.SIGTERM)
-        self.handlers = {stop: signal.signal(stop, note) for stop in stops}
-
-    def row(self, episodes, global_step, returns, collisions, detections, success, losses,
-            update_rounds):
-        """returns [E, N], collisions, detections and success [E]: the episodes just ended."""
-        wall = time.time() - self.start
-        sps, team_return = int((global_step - self.start_step) / wall), returns[:, 0].mean()
-        self.writer.writerow([episodes, global_step, f"{team_return:.4f}",
-                              *[f"{r:.4f}" for r in returns.mean(axis=0)],
-                              f"{collisions.mean():.4f}", f"{detections.mean():.4f}",
-                              f"{success.mean():.4f}", *[f"{loss.item():.6f}" for loss in losses],
-                              sps, f"{wall:.2f}"])
-        self.file.flush()
-        self.bar.update(episodes - self.bar.n)
-        self.bar.set_postfix(team_return=f"{team_return:.1f}", success=f"{success.mean():.2f}",
-                             sps=sps, updates=update_rounds)
-
-    def close(self):
-        """Close the file and the bar, and give Ctrl-C back its usual meaning."""
-        self.bar.close()
-        self.file.close()
-        for stop, handler in self.handlers.items():
-            signal.signal(stop, handler)
-
-
+# ---------------------------------------------------------------------- what a run shows
 def plot_progress(csv_path, png_path):
     """The learning curve of a script's progress.csv: team return and success per episode."""
     import matplotlib
@@ -196,11 +449,11 @@ def plot_progress(csv_path, png_path):
     plt.close(fig)
 
 
-def evaluate(run_dir, policy_factory, args, variant):
+def evaluate(run_dir, policy_factory, args, variant, trained_from=""):
     """A script's evaluation (env_wargame.evaluate) at args.num_agents and at each of
     args.eval_num_agents: eval.json, a printed line each, the first episode's trajectory.png
     (trajectory_N6.png for 6 UAVs, ...) and, with args.capture_gif, trajectory.gif at the
-    training N."""
+    training N. trained_from: the checkpoint the model trained on from, a chain to trace."""
     results = {}
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
@@ -215,27 +468,21 @@ def evaluate(run_dir, policy_factory, args, variant):
         print(describe(results[n]))
     evaluation = results.pop(args.num_agents)
     evaluation["by_num_agents"] = {str(n): r for n, r in results.items()}
-    evaluation["init_from"] = args.init_from  # the run this one trained on from: a chain to trace
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(evaluation, f, indent=2)
+    evaluation["init_from"] = trained_from
+    write_json(os.path.join(run_dir, "eval.json"), evaluation)
     print(f"evaluation written to {os.path.join(run_dir, 'eval.json')}")
     return evaluation
 
 
 def describe(stats):
     """One printed line for an evaluation."""
-    steps = "never" if stats["steps_to_goal_mean"] is None else f"{stats['steps_to_goal_mean']:.1f}"
+    def number(key, digits):
+        return "-" if stats[key] is None else f"{stats[key]:.{digits}f}"
+
+    steps = "never" if stats["steps_to_goal_mean"] is None else number("steps_to_goal_mean", 1)
     return (f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, "
             f"success {stats['success_rate']:.2f}, steps to goal {steps}, targets covered "
             f"{stats['coverage_at_end']:.2f} at the end ({stats['coverage_mean']:.2f} on average), "
             f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
             f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
-            f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms")
-
-
-def memory_bytes():
-    """This machine's physical memory, infinite where the system does not say."""
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):  # Windows has no sysconf
-        return float("inf")
+            f"and {stats['speed_at_end']:.3f} units/s, decision {number('decision_ms', 3)} ms")

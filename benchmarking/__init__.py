@@ -2,3 +2,11 @@
 resuming, handing it to a cluster), report.py and claims.py (what RESULTS.md says), cost.py (the
 price of an update round), memory.py (what a policy without memory can do where targets are
 reported every k steps). None of it is teaching material: the algorithms are the four scripts."""
+
+import sys
+
+
+def fail(message):
+    """Bad input ends benchmark.py with one sentence and exit status 2, before it writes anything."""
+    print(f"benchmark.py: error: {message}", file=sys.stderr)
+    sys.exit(2)

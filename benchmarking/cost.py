@@ -9,7 +9,7 @@ import tempfile
 import numpy as np
 from tqdm import tqdm
 
-from benchmarking.rows import ROOT, script_defaults, slug
+from benchmarking.rows import script_defaults, script_path, slug
 from benchmarking.tables import read_progress
 
 COST_ROWS = {  # each script at its defaults, and the paper's Eq. (8) actor loss in the transformer
@@ -41,9 +41,9 @@ def update_cost(script, flags, num_agents, folder, acting=COST_ROWS_OF_ACTING,
     budget = (f"--num-agents {num_agents} --total-episodes {rows * defaults['num_envs']} "
               f"--learning-starts {acting_rows * steps_per_row} --eval-episodes 1 "
               "--eval-max-steps 2")
-    cmd = [sys.executable, f"{script}.py", *flags, *budget.split(), "--no-capture-gif",
+    cmd = [sys.executable, script_path(script), *flags, *budget.split(), "--no-capture-gif",
            "--output-dir", folder]
-    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True)
     (run_dir,) = [os.path.join(folder, name) for name in os.listdir(folder)]
     wall = np.diff([0.0] + [float(r["wall_time"]) for r in read_progress(run_dir)])  # s per row
     acting = float(np.mean(wall[1:acting_rows]))  # row 0 pays torch's first calls

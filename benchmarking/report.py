@@ -15,6 +15,7 @@ from benchmarking.claims import check_claims
 from benchmarking.rows import (CURRICULUM, MEMORY_WORLD, TABLE_1, evaluation_budget, finished,
                                run_folder)
 from benchmarking.tables import read_progress, short_table
+from training_run import write_text
 
 # Wei et al. 2023, Table 1, on their closed simulator: reward per agent, steps at N = 3 / 6 / 9, ms
 PAPER_TABLE_1 = {"MADDPG": ("-0.775", "400 / 1000+ / 1000+", "0.225"),
@@ -135,8 +136,7 @@ controlled pair of rows of the transformer script (one flag apart) reads the cla
 
 {READING_MARK}
 {kept}"""
-    with open(args.results, "w") as f:
-        f.write(report)
+    write_text(args.results, report)
 
 
 def plot_curves(args, seeds, path, variants):

@@ -2,12 +2,16 @@
 seeds, each run's folder and command line, and the Args a row trains with."""
 
 import ast
+import csv
 import dataclasses
 import functools
 import glob
+import json
 import os
 import runpy
 import sys
+
+import training_run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ZERO_SHOT = ["--eval-num-agents", "6", "9"]
@@ -68,10 +72,43 @@ def run_folder(args, variant, num_agents, seed):
     return os.path.join(args.output_dir, "runs", f"{slug(variant)}__n{num_agents}__s{seed}")
 
 
+EVAL_FIELDS = {"num_agents", "team_return", "normalized_score", "success_rate",
+               "steps_to_goal_mean", "by_num_agents"}
+"""what the table and the claims read of a finished run's eval.json"""
+_said = set()  # run folders that could not be read, said once each
+
+
 def finished(folder):
-    """The run's folder (the script's own sub-folder) once its eval.json exists, else None."""
+    """The run's folder (the script's own sub-folder) once its eval.json and progress.csv can be
+    read, else None. One that cannot is said once on stderr and counts as not finished, so that it
+    runs again."""
     done = sorted(glob.glob(os.path.join(folder, "*", "eval.json")))
-    return os.path.dirname(done[-1]) if done else None
+    if not done:
+        return None
+    run_dir = os.path.dirname(done[-1])
+    problem = unreadable(run_dir)
+    if problem and run_dir not in _said:
+        _said.add(run_dir)
+        print(f"{run_dir}: {problem}: it counts as not finished and runs again", file=sys.stderr)
+    return None if problem else run_dir
+
+
+def unreadable(run_dir):
+    """What is wrong with a finished run's eval.json or progress.csv, or None."""
+    try:
+        with open(os.path.join(run_dir, "eval.json")) as f:
+            evaluation = json.load(f)
+        with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError as error:
+        return f"no {os.path.basename(error.filename)}"
+    except (OSError, ValueError, csv.Error) as error:  # JSON's and UTF-8's errors are ValueErrors
+        return f"cannot read its files ({error.__class__.__name__})"
+    if not isinstance(evaluation, dict) or not EVAL_FIELDS <= evaluation.keys():
+        return "its eval.json lacks a field of " + ", ".join(sorted(EVAL_FIELDS))
+    if not rows or not {"episode", "team_return", "wall_time"} <= rows[0].keys():
+        return "its progress.csv has no rows"
+    return None
 
 
 def model_of(folder):
@@ -114,9 +151,15 @@ def command(args, variant, num_agents, seed, python=sys.executable):
         # not much longer
         episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
         flags = [*flags, "--total-episodes", str(episodes)]
-    return [python, f"{script}.py", *flags, "--num-agents", str(num_agents), "--seed", str(seed),
+    return [python, script_path(script), *flags, "--num-agents", str(num_agents), "--seed", str(seed),
             "--exp-name", slug(variant), "--output-dir",
             run_folder(args, variant, num_agents, seed), *(QUICK if args.quick else [])]
+
+
+def script_path(script):
+    """A script's path from the working folder: runs started from anywhere find the scripts, and
+    every folder a run is given is read against that one working folder."""
+    return os.path.relpath(os.path.join(ROOT, f"{script}.py"))
 
 
 def script_defaults(script, *names):
@@ -133,8 +176,10 @@ def training_args(variant):
     """The Args a row trains with on 3 UAVs, as its script's own parse_args reads its flags (the
     evaluation's fields and the run's name left out)."""
     script, flags = VARIANTS[variant]
-    parse_args = runpy.run_path(os.path.join(ROOT, f"{script}.py"), run_name=script)["parse_args"]
-    values = dataclasses.asdict(parse_args(flags))
+    path = os.path.join(ROOT, f"{script}.py")
+    found = runpy.run_path(path, run_name=script)
+    values = dataclasses.asdict(training_run.parse_args(
+        path, found["Args"], found["SIZE_AGNOSTIC"], found["NETWORK_ARGS"], flags))
     return {k: v for k, v in values.items() if k != "exp_name" and not k.startswith("eval_")}
 
 

@@ -7,8 +7,10 @@ import concurrent.futures
 import csv
 import glob
 import json
+import math
 import os
 import platform
+import re
 import shlex
 import subprocess
 import sys
@@ -16,9 +18,10 @@ import tempfile
 
 from tqdm import tqdm
 
-from benchmarking.rows import (ROOT, VARIANTS, command, finished, run_folder, starts_from,
+from benchmarking import fail
+from benchmarking.rows import (VARIANTS, command, finished, run_folder, script_path, starts_from,
                                training_args)
-from training_run import WORLD_BEFORE_ITS_OPTIONS
+from training_run import WORLD_BEFORE_ITS_OPTIONS, write_atomically, write_json, write_text
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
@@ -35,11 +38,6 @@ def read_json(path):
         return json.load(f)
 
 
-def write_json(path, value):
-    with open(path, "w") as f:
-        json.dump(value, f, indent=2)
-
-
 # ---------------------------------------------------------------------- the records
 def records_path(args):
     return os.path.join(os.path.dirname(os.path.abspath(args.results)), "results", RECORDS)
@@ -47,12 +45,18 @@ def records_path(args):
 
 def load_records(path, report=True):
     """The records file, {run name: record}. A line that does not parse (the file holds a run per
-    line) or a record that lacks a field is reported on stderr and left out, so that its run counts
-    as not recorded and runs again."""
+    line) or a record that is not one is reported on stderr and left out, so that its run counts
+    as not recorded and runs again. A file that holds no records at all (not text, or JSON of
+    another shape) stops the sweep with one sentence before it is overwritten."""
     if not os.path.exists(path):
         return {}
-    with open(path) as f:
-        text = f.read()
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as error:
+        fail(f"{path} cannot be read as the records ({error.__class__.__name__}): move it away "
+             "to start new ones")
+
     def say(where, what):
         if report:
             print(f"{where}: {what}: its run counts as not recorded and runs again",
@@ -60,6 +64,9 @@ def load_records(path, report=True):
 
     try:
         parts = [(path, json.loads(text))]  # the file whole, as save_records writes it
+        if not isinstance(parts[0][1], dict):
+            fail(f"{path} holds a JSON {type(parts[0][1]).__name__}, not records by run name: "
+                 "move it away to start new ones")
     except json.JSONDecodeError:  # a run per line: keep the lines that parse, name the others
         parts = []
         for number, line in enumerate(text.splitlines(), 1):
@@ -73,12 +80,30 @@ def load_records(path, report=True):
     records = {}
     for where, part in parts:
         for name, record in (part.items() if isinstance(part, dict) else []):
-            if isinstance(record, dict) and RECORD_FIELDS <= record.keys():
-                records[name] = record
+            problem = record_problem(record)
+            if problem:
+                say(where, f"the record of {name} {problem}")
             else:
-                say(where, f"the record of {name} lacks a field of "
-                           f"{', '.join(sorted(RECORD_FIELDS))}")
+                records[name] = record
     return records
+
+
+def record_problem(record):
+    """What makes a record unusable, or None: each field of the type restore_records writes, and
+    a folder that is a plain name inside the run's folder."""
+    if not isinstance(record, dict) or not RECORD_FIELDS <= record.keys():
+        return f"lacks a field of {', '.join(sorted(RECORD_FIELDS))}"
+    when, folder, progress = record["finished_at"], record["folder"], record["progress"]
+    if type(when) not in (int, float) or not math.isfinite(when):
+        return f"has a finished_at that is not a time ({when!r})"
+    if not (isinstance(folder, str) and re.fullmatch(r"[\w.-]+", folder) and folder.strip(".")):
+        return f"names a folder that is not a plain name inside the run's ({folder!r})"
+    if not (isinstance(record["args"], dict) and isinstance(record["eval"], dict)):
+        return "has args or eval that are not objects"
+    if not (isinstance(progress, list)
+            and all(isinstance(r, list) and len(r) == len(RECORDED_COLUMNS) for r in progress)):
+        return f"has progress rows that are not lists of {len(RECORDED_COLUMNS)} values"
+    return None
 
 
 def save_records(args, plan):
@@ -99,9 +124,9 @@ def save_records(args, plan):
             "eval": read_json(os.path.join(folder, "eval.json")),
             "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept]}
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, "w") as f:  # a run per line: a new run is a one-line diff
-        lines = [f"{json.dumps(k)}: {json.dumps(v)}" for k, v in sorted(records.items())]
-        f.write("{\n" + ",\n".join(lines) + "\n}\n")
+    lines = [f"{json.dumps(k)}: {json.dumps(v, allow_nan=False)}"  # a new run: a one-line diff
+             for k, v in sorted(records.items())]
+    write_text(path, "{\n" + ",\n".join(lines) + "\n}\n")
 
 
 def restore_records(args, plan):
@@ -125,8 +150,11 @@ def restore_records(args, plan):
         folder = os.path.join(run_folder(args, *p), record["folder"])
         os.makedirs(folder, exist_ok=True)
         write_json(os.path.join(folder, "args.json"), record["args"])
-        with open(os.path.join(folder, "progress.csv"), "w", newline="") as f:
-            csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+        def write_progress(tmp):
+            with open(tmp, "w", newline="") as f:
+                csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+
+        write_atomically(os.path.join(folder, "progress.csv"), write_progress)
         write_json(os.path.join(folder, "eval.json"), record["eval"])
         os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
 
@@ -151,12 +179,12 @@ def run(args, variant, num_agents, seed):
     began."""
     folder = run_folder(args, variant, num_agents, seed)
     if finished(folder) or running_elsewhere(folder):
-        return variant, num_agents, seed, None
+        return variant, num_agents, seed, None, None
     os.makedirs(folder, exist_ok=True)
     marker = os.path.join(folder, RUNNING)
     with open(os.path.join(folder, "log.txt"), "w") as log:
-        process = subprocess.Popen(command(args, variant, num_agents, seed), cwd=ROOT,
-                                   stdout=log, stderr=log)
+        process = subprocess.Popen(command(args, variant, num_agents, seed), stdout=log,
+                                   stderr=log)
         with open(marker, "w") as f:  # the child's PID: it outlives a sweep that was killed
             f.write(f"{platform.node()} {process.pid}\n")
         code = process.wait()
@@ -173,9 +201,9 @@ def re_evaluate(args, variant, num_agents, seed):
     evaluation = os.path.join(folder, "eval.json")
     with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
         checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
-        code = subprocess.call([sys.executable, f"{VARIANTS[variant][0]}.py", "--eval-only",
+        code = subprocess.call([sys.executable, script_path(VARIANTS[variant][0]), "--eval-only",
                                 "--checkpoint", checkpoint, "--output-dir", scratch],
-                               cwd=ROOT, stdout=log, stderr=log)
+                               stdout=log, stderr=log)
         if code == 0:
             trained_at = os.path.getmtime(evaluation)
             os.replace(glob.glob(os.path.join(scratch, "*", "eval.json"))[0], evaluation)

@@ -199,6 +199,8 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     ("--workers 0", "--workers: must be a positive integer, got '0'"),
     ("--report-only", "--report-only reports the runs in --output-dir {out}, which does not exist"),
     ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file is a file, not a folder for the runs"),
+    ("--results {tmp}", "--results {tmp} is a folder: give the report's file name"),
+    ("--results {tmp}/a-file/RESULTS.md", "--results {tmp}/a-file/RESULTS.md cannot be written"),
 ])
 def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
     (tmp_path / "a-file").write_text("not a folder")
@@ -425,3 +427,87 @@ def test_the_report_shows_an_episode_of_the_memory_world(tmp_path):
                         variants=[report.MEMORY_EPISODE])
     assert code == 0 and (tmp_path / "results" / "memory_episode.png").exists()
     assert "(results/memory_episode.png)" in (tmp_path / "RESULTS.md").read_text()
+
+
+def test_a_run_left_to_another_sweep_is_no_failure(quick):
+    """A second sweep on the same plan meets runs the first has finished or is running: each is
+    skipped, none is counted as failed."""
+    out, _, _ = quick
+    args = benchmark.parse_args(["--quick", "--output-dir", str(out)])
+    assert sweep.in_parallel(args, sweep.run, [(row, 3, 1) for row in ROWS], "again") == []
+
+
+def test_a_relative_output_dir_is_read_against_the_working_folder(tmp_path, monkeypatch):
+    """From a folder other than the repository, --output-dir relbench holds the runs, their logs
+    and the table, and the table reads them."""
+    monkeypatch.chdir(tmp_path)
+    code, printed = run_sweep("relbench", variants=["MADDPG"])
+    assert code == 0 and rows.finished(str(tmp_path / "relbench" / "runs" / "maddpg__n3__s1"))
+    assert (tmp_path / "relbench" / "table.md").is_file()
+    assert not (ROOT / "relbench").exists()
+    line = next(line for line in printed.splitlines() if line.startswith("| MADDPG |"))
+    assert line.split(" | ")[2] != "-"  # the score cell was read
+
+
+@pytest.mark.parametrize("contents, message", [
+    (b"\x89PNG\r\n\x1a\n\xff\xfe random bytes", "cannot be read as the records"),
+    (b"[1, 2, 3]", "holds a JSON list, not records by run name")])
+def test_a_records_file_that_holds_no_records_stops_the_sweep_untouched(contents, message,
+                                                                        tmp_path, capsys):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / sweep.RECORDS).write_bytes(contents)
+    argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path / "out"), "--variants",
+            "MADDPG", "--results", str(tmp_path / "RESULTS.md")]
+    with pytest.raises(SystemExit) as stop:
+        benchmark.main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert (tmp_path / "results" / sweep.RECORDS).read_bytes() == contents
+    assert sorted(os.listdir(tmp_path)) == ["results"]
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("finished_at", "yesterday", "has a finished_at that is not a time"),
+    ("folder", "/tmp/elsewhere", "names a folder that is not a plain name"),
+    ("folder", "..", "names a folder that is not a plain name"),
+    ("progress", "rows", "has progress rows that are not lists")])
+def test_a_record_of_the_wrong_shape_is_said_and_the_rest_are_kept(field, value, message, quick,
+                                                                   tmp_path):
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    with open(out / "results" / sweep.RECORDS) as f:
+        records = json.load(f)
+    records["maddpg__n3__s1"][field] = value
+    with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
+        json.dump(records, f)
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr):
+        sweep.restore_records(benchmark.parse_args(["--output-dir", str(tmp_path / "out"),
+                                                    "--results", str(tmp_path / "RESULTS.md")]),
+                              [(row, 3, 1) for row in ROWS])
+    assert f"the record of maddpg__n3__s1 {message}" in stderr.getvalue()
+    assert not rows.finished(str(tmp_path / "out" / "runs" / "maddpg__n3__s1"))
+    assert rows.finished(str(tmp_path / "out" / "runs" / "gt_on_critic_and_actor__n3__s1"))
+    assert sorted(os.listdir(tmp_path)) == ["out", "results"]  # nothing written outside
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("eval.json", "cannot read its files (JSONDecodeError)"), ("{}", "its eval.json lacks a field"),
+    ("progress.csv", "no progress.csv")])
+def test_a_run_folder_that_cannot_be_read_counts_as_not_finished(damage, message, quick, tmp_path,
+                                                                 capsys):
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    run_dir = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    if damage == "progress.csv":
+        os.remove(os.path.join(run_dir, "progress.csv"))
+    else:
+        with open(os.path.join(run_dir, "eval.json"), "w") as f:
+            f.write('{"num_agents": 3, "team_re' if damage == "eval.json" else damage)
+    argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", *ROWS,
+            "--report-only"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"{run_dir}: {message}" in err and "it counts as not finished and runs again" in err
+    assert err.count(run_dir) == 1  # said once

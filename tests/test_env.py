@@ -132,7 +132,8 @@ def test_bad_actions_raise_a_clear_error(bad, message):
      ({"num_radars": -1}, "num_radars must be a non-negative integer"),
      ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
      ({"target_report_every": 0}, "target_report_every must be a positive integer"),
-     ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max")],
+     ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
+     ({"num_envs": env_wargame.MAX_COPIES + 1}, "num_envs must be at most 4096")],
 )
 def test_bad_construction_raises_a_clear_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -227,18 +228,6 @@ def test_reward_is_the_coverage_term_of_eq_10():
     _, rewards, _, _, _ = env.step(np.zeros((1, 3, 3)))
     distances = np.linalg.norm(targets[0][:, None] - env.xy[0][None], axis=-1)  # [target, uav]
     assert rewards[0, 0] == pytest.approx(-distances.min(axis=1).sum(), rel=1e-5)
-
-
-def test_assigned_goals_reward_and_observation_use_the_own_target():
-    env = quiet_env(assigned_goals=True)
-    obs, _ = env.place(xy=[[[0.0, 0.0], [0.5, 0.5]]], targets=[[[0.5, 0.4], [0.0, 0.1]]],
-                       vel=np.zeros((1, 2, 2)))
-    # first target slot: own target, present
-    assert obs[0, 0, 5:8] == pytest.approx([0.5, 0.4, 1.0])
-    assert obs[0, 0, 8:14] == pytest.approx(np.zeros(6))  # the other slots are empty
-    _, rewards, _, _, _ = env.step(np.zeros((1, 2, 3)))
-    own = np.linalg.norm(env.xy[0] - np.array([[0.5, 0.4], [0.0, 0.1]]), axis=-1)
-    assert rewards[0, 0] == pytest.approx(-own.sum(), rel=1e-5)
 
 
 def test_radar_sees_high_flight_from_far_and_misses_low_flight():
@@ -399,6 +388,19 @@ def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, mo
     assert picture.is_file()
 
 
+@pytest.mark.parametrize("flags, message", [
+    (["--episodes", "0"], "--episodes must be in [1, 4096], got 0"),
+    (["--episodes", "2", "--picture", "{tmp}/a-file/demo.png"], "cannot write the picture")])
+def test_the_demo_refuses_bad_input_in_one_sentence(flags, message, tmp_path, capsys, monkeypatch):
+    (tmp_path / "a-file").write_text("not a folder")
+    argv = ["env_wargame.py", *[f.replace("{tmp}", str(tmp_path)) for f in flags]]
+    monkeypatch.setattr("sys.argv", argv)
+    with pytest.raises(SystemExit) as stop:
+        env_wargame._main()
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
 # The reward's rules, held for both forms: Eq. (10) as printed and the coverage reward.
 def reward_terms(env, seed=0, copies=256):
     """Random distance sums (up to the arena's largest), covered targets and detections [copies]."""
@@ -458,7 +460,7 @@ def test_an_unknown_reward_is_refused():
 def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
     """With target_report_every=3 the target slots are empty at steps 1, 2, 4, 5, ... and full at
     0, 3, 6; the rest of the observation, the rewards and the flight are the default world's, and
-    info["full_obs"] (what a centralised critic reads) is the default world's observation."""
+    info["critic_obs"] (what a centralised critic reads) is the default world's observation."""
     envs = [WargameEnv(num_agents=3, num_envs=4, seed=2, target_report_every=k) for k in (1, 3)]
     targets = slice(5, 5 + (3 + envs[0].share_covered) * envs[0].k_targets)
     rest = np.ones(envs[0].obs_dim, dtype=bool)
@@ -466,7 +468,7 @@ def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
     (always, _), (reported, info) = (env.reset() for env in envs)
     for t in range(8):
         assert (reported[..., rest] == always[..., rest]).all()
-        assert (info["full_obs"] == always).all()
+        assert (info["critic_obs"] == always).all()
         if t % 3:
             assert (reported[..., targets] == 0).all(), t
         else:

@@ -5,10 +5,12 @@ import ast
 import contextlib
 import csv
 import dataclasses
+import json
 import math
 import os
 import re
 import runpy
+import shlex
 import signal
 import subprocess
 import sys
@@ -137,7 +139,7 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
     args, filled = found["args"], found["buffer_filled"]
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
     slots = slice(5, 5 + (3 + args.share_covered) * WargameEnv().k_targets)  # the target slots
-    seen, full = (found["buffer"][key][:filled] for key in ("obs", "full_obs"))
+    seen, full = (found["buffer"][key][:filled] for key in ("obs", "critic_obs"))
     reported = step_in_episode % 4 == 0
     assert (seen[~reported][..., slots] == 0).all()
     assert (seen[reported][..., slots] != 0).any(axis=(1, 2)).all()
@@ -189,7 +191,7 @@ def checkpoint_with(tmp_path, **changes):
     """A checkpoint of maddpg.py that is well formed but for `changes` (None removes a key)."""
     state = {"variant": "maddpg", "args": {"num_agents": 3}, "trained_for": (0, 0, 0)}
     for key, value in changes.items():
-        target = state["args"] if key in ("num_agents", "seed") else state
+        target = state["args"] if key in ("num_agents", "seed", "hidden_dim") else state
         target.pop(key) if value is None else target.update({key: value})
     torch.save(state, tmp_path / "given.pt")
     return str(tmp_path / "given.pt")
@@ -225,6 +227,14 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--eval-only --checkpoint {given:seed=-4}", "--seed must be an integer in [0, 2**32), got -4"),
     ("--init-from {given:trained_for=None}", "is not a checkpoint written by these scripts"),
     ("--init-from {given:trained_for=(1, 2)}", "is not a checkpoint written by these scripts"),
+    ("--checkpoint {given:seed=1}", "--checkpoint is read by --eval-only only"),
+    ("--eval-only --checkpoint {given:seed=1} --init-from /nonexistent.pt",
+     "--eval-only trains nothing, so it takes no --init-from"),
+    ("--init-from {given:hidden_dim=64} --hidden-dim 32",
+     "--hidden-dim 32 differs from the 64 that the networks in"),
+    ("--exp-name " + "x" * 300, "--exp-name must be a plain folder name (at most 200"),
+    ("--num-envs 1000000", "--num-envs must be an integer in [1, 4096], got 1000000"),
+    ("--eval-episodes 5000", "--eval-episodes must be an integer in [1, 4096], got 5000"),
 ]
 
 
@@ -262,6 +272,9 @@ def test_two_runs_of_one_name_in_one_second_get_two_folders(tmp_path, monkeypatc
                                                                    "maddpg__1__1800000000__2"]
     assert [read_json(os.path.join(f, "args.json"))["run"] for f in (first, second)] == [1, 2]
     assert all(os.path.dirname(f) == str(tmp_path / "runs") for f in (first, second))
+    with pytest.raises(OSError):  # a name the file system refuses: no folder left behind
+        training_run.make_folder(str(tmp_path / "new" / "runs"), "x" * 300, 1, {})
+    assert not (tmp_path / "new").exists()
 
 
 def test_a_diverging_run_stops_with_one_sentence_and_keeps_its_log(tmp_path):
@@ -329,19 +342,113 @@ def test_a_checkpoint_that_carries_code_or_lacks_a_field_is_refused(
 def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_path, capsys):
     """Its optimizers, episode, step and round counts and noise schedule go on where the checkpoint
     stopped (after Ctrl-C or a cluster's SIGTERM); its arguments are the defaults, and only the
-    replay buffer refills."""
-    first = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
-    flags = ["--init-from", os.path.join(trained_run(algorithm), "model.pt"), "--total-episodes"]
-    assert run_in_process(algorithm, *flags, "64", "--output-dir", str(tmp_path)) == 0
+    replay buffer refills. As at the scripts' default schedule, the first resumed episodes make no
+    update round while it does (learning starts at 1,200 transitions, 3 batches of episodes), and
+    progress.csv goes on from the checkpoint's rows, none lost or doubled."""
+    first_dir = trained_run(algorithm)
+    first = torch.load(os.path.join(first_dir, "model.pt"), weights_only=True)
+    flags = ["--init-from", os.path.join(first_dir, "model.pt"), "--total-episodes", "96",
+             "--learning-starts", "1200", "--output-dir", str(tmp_path)]
+    assert run_in_process(algorithm, *flags) == 0
     assert "episode 32: the replay buffer refills first" in capsys.readouterr().out
     run_dir = only_run_dir(tmp_path)
-    assert [int(row["episode"]) for row in read_progress(run_dir)] == [48, 64]
+    rows, earlier = read_progress(run_dir), read_progress(first_dir)
+    assert [int(row["episode"]) for row in rows] == [16, 32, 48, 64, 80, 96]
+    assert rows[:2] == earlier
+    assert [r["critic_loss"] for r in rows[2:4]] == ["nan", "nan"]  # refilling, no round yet
+    assert float(rows[2]["wall_time"]) > float(earlier[-1]["wall_time"])
     resumed = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
     episodes, steps, rounds = resumed["trained_for"]
-    assert (episodes, steps) == (64, 1600) and rounds > first["trained_for"][2] > 0
+    assert (episodes, steps) == (96, 2400) and rounds > first["trained_for"][2] > 0
     adam_steps = [state["step"] for state in resumed["actor_optimizer"]["state"].values()]
     assert all(step == rounds for step in adam_steps)  # Adam's moments went on too
     assert read_json(os.path.join(run_dir, "args.json"))["buffer_size"] == 2000  # TINY's, kept
+
+
+def test_a_checkpoints_run_fields_are_not_arguments_of_the_next_run(trained_run, tmp_path):
+    """A model.pt whose args say --eval-only of another checkpoint into another folder under
+    another name: --init-from it trains, into the folder typed, under the script's own name."""
+    state = torch.load(os.path.join(trained_run("maddpg"), "model.pt"), weights_only=True)
+    elsewhere = tmp_path / "elsewhere"
+    state["args"] |= {"eval_only": True, "checkpoint": "", "init_from": "/gone.pt",
+                      "output_dir": str(elsewhere), "exp_name": "someone_else"}
+    torch.save(state, tmp_path / "odd.pt")
+    flags = ["--init-from", str(tmp_path / "odd.pt"), "--total-episodes", "48", "--output-dir",
+             str(tmp_path / "out")]
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("maddpg", *flags) == 0
+    run_dir = only_run_dir(tmp_path / "out")
+    assert os.path.basename(run_dir).startswith("maddpg__1__") and not elsewhere.exists()
+    assert [int(row["episode"]) for row in read_progress(run_dir)][-1] == 48
+    assert read_json(os.path.join(run_dir, "args.json"))["init_from"] == str(tmp_path / "odd.pt")
+
+
+def broken(state, case):
+    """A trained checkpoint broken in one of the ways that once ended in a traceback."""
+    if case == "optimizer groups":
+        groups = state["actor_optimizer"]["param_groups"]
+        state["actor_optimizer"]["param_groups"] = groups + groups
+    elif case == "a string for a network":
+        state["actor"] = "x"
+    else:  # NaN weights, as a diverged run of an older version could save them
+        state["actor"] = {k: torch.full_like(v, float("nan")) for k, v in state["actor"].items()}
+    return state
+
+
+@pytest.mark.parametrize("case", ["optimizer groups", "a string for a network", "NaN weights"])
+@pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
+def test_a_broken_checkpoint_is_refused_in_one_sentence(case, load, trained_run, tmp_path,
+                                                        capsys):
+    state = torch.load(os.path.join(trained_run("maddpg"), "model.pt"), weights_only=True)
+    torch.save(broken(state, case), tmp_path / "broken.pt")
+    flags = [*load, str(tmp_path / "broken.pt"), "--output-dir", str(tmp_path / "out")]
+    assert run_in_process("maddpg", *flags) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert str(tmp_path / "broken.pt") in err and not (tmp_path / "out").exists()
+
+
+def test_init_from_refuses_another_attention_layout(trained_run, tmp_path, capsys):
+    """--heads 2 would load the same tensor shapes as 4 heads and read them as other heads."""
+    origin = os.path.join(trained_run("graph_transformer_maddpg"), "model.pt")
+    flags = ["--init-from", origin, "--heads", "2", "--output-dir", str(tmp_path / "out")]
+    assert run_in_process("graph_transformer_maddpg", *flags) == 2
+    assert "--heads 2 differs from the 4 that the networks in" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_every_json_a_run_writes_parses_strictly(tmp_path):
+    """--eval-max-steps 1 leaves one decision to time: eval.json still holds a number, and no JSON
+    the run writes holds NaN."""
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("maddpg", *TINY, "--eval-max-steps", "1", "--output-dir",
+                              str(tmp_path)) == 0
+
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+
+    for name in ("args.json", "eval.json"):
+        with open(os.path.join(only_run_dir(tmp_path), name)) as f:
+            value = json.loads(f.read(), parse_constant=refuse)
+    assert value["decision_ms"] > 0
+
+
+def test_a_file_is_written_whole_over_a_stale_tmp(tmp_path):
+    """A .tmp that a killed save left is overwritten by the next save and gone after it; a write
+    that fails leaves the old file as it was and no .tmp."""
+    path = str(tmp_path / "model.pt")
+    (tmp_path / "model.pt.tmp").write_text("half a checkpoint")
+    training_run.write_json(path, {"saved": 1})
+    assert read_json(path) == {"saved": 1} and os.listdir(tmp_path) == ["model.pt"]
+
+    def fails(tmp):
+        with open(tmp, "w") as f:
+            f.write("half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        training_run.write_atomically(path, fails)
+    assert read_json(path) == {"saved": 1} and os.listdir(tmp_path) == ["model.pt"]
 
 
 @pytest.mark.parametrize("script", ["graph_maddpg", "graph_transformer_maddpg"])
@@ -374,8 +481,10 @@ def test_maddpg_refuses_a_checkpoint_of_another_n(trained_run, tmp_path, capsys)
 
 
 def stop_training(algorithm, tmp_path, stop, **popen):
-    """Start a long training, send `stop` once it has logged a few episodes; check that it saved and
-    exited 130."""
+    """Start a long training, send `stop` once it has logged a few episodes; check that it saved,
+    exited 130 and printed the command that evaluates it (quoted: the folder has a space)."""
+    tmp_path = tmp_path / "my runs"
+    tmp_path.mkdir()
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
     process = subprocess.Popen([sys.executable, str(ROOT / f"{algorithm}.py"), *flags], cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
@@ -394,6 +503,8 @@ def stop_training(algorithm, tmp_path, stop, **popen):
         assert os.path.isfile(os.path.join(run_dir, name)), name
     assert len(read_progress(run_dir)) >= 5
     assert f"saved in {run_dir}" in stdout and "Traceback" not in stderr
+    hint = shlex.split(stdout.strip().splitlines()[-1])
+    assert hint[-2:] == ["--checkpoint", os.path.join(run_dir, "model.pt")]
 
 
 def test_ctrl_c_saves_checkpoint_csv_and_plot(tmp_path):
@@ -440,7 +551,55 @@ def test_a_signal_that_lands_inside_a_pymunk_callback_still_stops_training(tmp_p
     monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal_inside_a_callback)
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
     assert run_in_process("maddpg", *flags) == 130
-    # it finished the episode, no more
-    assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 3
+    # it stopped before the third episode's first step, which is not logged
+    assert len(resets) == 3 and len(read_progress(only_run_dir(tmp_path))) == 2
     # and gave the handlers back before it exited
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_a_signal_is_honoured_within_a_step(tmp_path, monkeypatch):
+    """SIGTERM in the middle of an episode: the world takes no further step, the episode is not
+    logged, and the model of every step so far is saved."""
+    step, steps = WargameEnv.step, []
+
+    def step_with_a_signal(self, actions):
+        steps.append(self)
+        if len(steps) == 30:  # the second episode's fifth step
+            signal.raise_signal(signal.SIGTERM)
+        return step(self, actions)
+
+    monkeypatch.setattr(WargameEnv, "step", step_with_a_signal)
+    flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("maddpg", *flags) == 130
+    run_dir = only_run_dir(tmp_path)
+    assert len(steps) == 30 and len(read_progress(run_dir)) == 1
+    saved = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
+    assert tuple(saved["trained_for"][:2]) == (16, 30 * 16)
+
+
+def test_a_second_signal_while_saving_loses_nothing(tmp_path, monkeypatch):
+    """Ctrl-C twice in a row, the second while the model and the curve are written: both are
+    written, the exit is 130 and no KeyboardInterrupt escapes (the signals are still only noted
+    until then)."""
+    reset, resets, plot = WargameEnv.reset, [], training_run.plot_progress
+
+    def reset_with_a_signal(self, *args, **kwargs):
+        resets.append(self)
+        if len(resets) == 3:
+            signal.raise_signal(signal.SIGINT)
+        return reset(self, *args, **kwargs)
+
+    def plot_after_a_second_signal(*args):
+        signal.raise_signal(signal.SIGINT)
+        return plot(*args)
+
+    monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal)
+    monkeypatch.setattr(training_run, "plot_progress", plot_after_a_second_signal)
+    flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
+    with contextlib.redirect_stdout(open(os.devnull, "w")):
+        assert run_in_process("maddpg", *flags) == 130
+    run_dir = only_run_dir(tmp_path)
+    assert {"model.pt", "learning_curve.png", "progress.csv"} <= set(os.listdir(run_dir))
+    assert torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)["trained_for"][0] == 32
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -58,7 +58,7 @@ def test_the_algorithm_comes_before_its_plumbing(script):
     loss (Eq. 9) and the soft target update."""
     lines = (ROOT / f"{script}.py").read_text().splitlines()
     assert in_order(lines, ["class Args:", "# ALGO LOGIC: networks", "class Actor(",
-                            "# TRY NOT TO MODIFY: the command line", 'if __name__ == "__main__":',
+                            'if __name__ == "__main__":', "# TRY NOT TO MODIFY: the command line",
                             "# ALGO LOGIC: an update round", "y_i, Eq. (7)", "Eq. (6)", "Eq. (9)",
                             "soft target update", "# TRY NOT TO MODIFY: save what was learned"])
 
@@ -67,8 +67,8 @@ def test_maddpg_shows_ddpg_before_its_plumbing():
     """A reader of maddpg.py meets the actor and the critic before the command line, and the update
     round's equations before the checkpoint is written: the lesson first, then what runs it."""
     lines = (ROOT / "maddpg.py").read_text().splitlines()
-    assert in_order(lines, ["class Actor(", "class Critic(", "def parse_args("])
-    assert in_order(lines, ["Eq. (7)", "Eq. (8)", "Eq. (9)", "torch.save("])
+    assert in_order(lines, ["class Actor(", "class Critic(", "training_run.parse_args("])
+    assert in_order(lines, ["Eq. (7)", "Eq. (8)", "Eq. (9)", "run.save("])
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a != "maddpg"])
