@@ -63,7 +63,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 80_000
-    """training episodes over all env copies (the paper: 25,000; here 2M env steps, 15 CPU min)"""
+    """training episodes (the paper: 25,000): fewer than MADDPG's, as a round costs 1.7x: 1,245 s"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
     batch_size: int = 1024
@@ -75,9 +75,9 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01)"""
+    """critic learning rate (the paper: 0.01, with which seed 2 fell below random on 3 UAVs)"""
     hidden_dim: int = 16
-    """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
+    """channels of the two graph-filter layers of actor and critic (the paper's 16)"""
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (not in the paper)"""
     max_grad_norm: float = 0.5

@@ -63,7 +63,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 120_000
-    """training episodes over all env copies (the paper: 25,000; here 3M env steps, 10 CPU min)"""
+    """training episodes of all env copies (the paper: 25,000): 3M env steps, 998 s (RESULTS.md)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
     batch_size: int = 1024
@@ -96,7 +96,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent."""
+    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent.
+    The plain form is a list of N nn.Linear called in a loop; one batched product is N times fewer
+    calls (graph_maddpg.py needs neither: one set of weights serves every UAV)."""
 
     def __init__(self, num_agents, in_dim, out_dim):
         super().__init__()
@@ -143,7 +145,8 @@ class Critic(nn.Module):
     def q_own_action(self, obs, stored_actions, new_actions):
         """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
         `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call: row i of `joint` [batch, N, N, act_dim] is critic i's joint action."""
+        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
+        N, act_dim] is critic i's joint action."""
         own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
         joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
         return self.q_of_joint_actions(obs, joint)
@@ -158,7 +161,8 @@ class Critic(nn.Module):
 
 
 def clip_grad_norm_per_agent_(module, max_norm):
-    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first)."""
+    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
+    nn.utils.clip_grad_norm_ on each of N separate networks does, for weights batched by agent."""
     grads = [p.grad for p in module.parameters()]
     norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]

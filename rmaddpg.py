@@ -64,7 +64,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 56_000
-    """training episodes over all env copies (the paper: 25,000; here 1.4M env steps, 15 CPU min)"""
+    """training episodes (the paper: 25,000): fewer than MADDPG's, as a round costs 3x: 1,488 s"""
     buffer_size: int = 200_000
     """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 1024
@@ -114,7 +114,8 @@ class AgentLinear(nn.Module):
 
 
 class AgentGRUCell(nn.Module):
-    """N independent GRU cells (nn.GRUCell's equations): x [batch, N, in], h [batch, N, H] -> h'."""
+    """N independent GRU cells (nn.GRUCell's equations): x [batch, N, in], h [batch, N, H] -> h'.
+    Its state is stored with each transition and replayed from there (R2D2's "stored state")."""
 
     def __init__(self, num_agents, in_dim, hidden_dim, carry_state=True):
         super().__init__()
@@ -315,7 +316,8 @@ if __name__ == "__main__":
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
                 # the critics and the targets step once from the states stored with the
-                # transition (as old as it is); the actor twice, from the step before (below)
+                # transition (as old as it is): they read critic_obs, which hides nothing, so no
+                # gradient need reach an earlier step; the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
                                                       batch["next_target_actor_h"])  # a'_j, all j
@@ -332,7 +334,7 @@ if __name__ == "__main__":
                 critic_optimizer.step()
 
                 # the actor's state again from the step before, so that the gradient reaches what
-                # that step wrote into it: one step of backpropagation through time
+                # that step wrote into it: one step of truncated backpropagation through time
                 _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
                 first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
                 h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
