@@ -77,7 +77,7 @@ class Args:
     critic_lr: float = 1e-3
     """critic learning rate (the paper: 0.01, with which seed 2 fell below random on 3 UAVs)"""
     hidden_dim: int = 16
-    """channels of the two graph-filter layers of actor and critic (the paper's 16)"""
+    """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (not in the paper)"""
     max_grad_norm: float = 0.5
@@ -151,7 +151,8 @@ class Critic(nn.Module):
     def q_own_action(self, obs, stored_actions, new_actions):
         """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
         `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call: row i of `joint` [batch, N, N, act_dim] is a graph of its own, read at node i."""
+        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
+        N, act_dim] is a graph of its own, read at node i."""
         n = obs.shape[1]
         own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
         joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))

@@ -218,7 +218,8 @@ class Critic(nn.Module):
     def q_own_action(self, obs, stored_actions, new_actions, positions, h):
         """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
         `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call: row i of `joint` [batch, N, N, act_dim] is a graph of its own, read at node i."""
+        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
+        N, act_dim] is a graph of its own, read at node i."""
         n = obs.shape[1]
         own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
         joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))

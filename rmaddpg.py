@@ -101,7 +101,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent."""
+    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent.
+    The plain form is a list of N nn.Linear called in a loop; one batched product is N times fewer
+    calls (graph_maddpg.py needs neither: one set of weights serves every UAV)."""
 
     def __init__(self, num_agents, in_dim, out_dim):
         super().__init__()
@@ -166,7 +168,8 @@ class Critic(nn.Module):
     def q_own_action(self, obs, stored_actions, new_actions, h):
         """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
         `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call: row i of `joint` [batch, N, N, act_dim] is critic i's joint action."""
+        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
+        N, act_dim] is critic i's joint action."""
         own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
         joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
         return self.q_of_joint_actions(obs, joint, h)
@@ -182,7 +185,8 @@ class Critic(nn.Module):
 
 
 def clip_grad_norm_per_agent_(module, max_norm):
-    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first)."""
+    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
+    nn.utils.clip_grad_norm_ on each of N separate networks does, for weights batched by agent."""
     grads = [p.grad for p in module.parameters()]
     norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]

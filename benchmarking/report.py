@@ -106,7 +106,7 @@ In short (means over seeds; the README's table):
 ## When memory matters
 
 The rows of the paper's two RNN claims again, on 3 UAVs, where the targets reach the observations
-every 25 steps only (`{' '.join(MEMORY_WORLD)}`; README, When memory matters), beside the same
+every 25 steps only (`{' '.join(MEMORY_WORLD)}`; docs/memory.md), beside the same
 rows on the default world. The score's oracle sees every target: a full-information bar.
 
 {memory_text}

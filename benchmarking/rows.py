@@ -28,7 +28,7 @@ VARIANTS = {  # the rows of Table 1: a script and its flags
     "GT script, no RNN": ("graph_transformer_maddpg", ["--no-rnn", *ZERO_SHOT]),
 }
 MEMORY_WORLD = ["--target-report-every", "25"]
-"""the world where memory matters (README, When memory matters): targets reported every 25 steps"""
+"""the world where memory matters (docs/memory.md): targets reported every 25 steps"""
 MEMORY_PAIRS = [("MADDPG", "RMADDPG"), ("GT script, no RNN", "GT on critic and actor")]
 """the paper's two RNN claims: each a row without memory and its twin with it"""
 MEMORY_ROWS = {f"{row}, memory world": (VARIANTS[row][0], [
@@ -43,7 +43,7 @@ GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
 CURRICULUM_NUM_AGENTS = 6
 CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05"
               " --eval-num-agents 3 9").split()
-"""a graph row at scale (README, More UAVs): on 6 UAVs from its 3-UAV run, in episodes of 50
+"""a graph row at scale (docs/scale.md): on 6 UAVs from its 3-UAV run, in episodes of 50
 steps, with little noise"""
 QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
          " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20").split()
@@ -151,8 +151,8 @@ def command(args, variant, num_agents, seed, python=sys.executable):
         # not much longer
         episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
         flags = [*flags, "--total-episodes", str(episodes)]
-    return [python, script_path(script), *flags, "--num-agents", str(num_agents), "--seed", str(seed),
-            "--exp-name", slug(variant), "--output-dir",
+    return [python, script_path(script), *flags, "--num-agents", str(num_agents), "--seed",
+            str(seed), "--exp-name", slug(variant), "--output-dir",
             run_folder(args, variant, num_agents, seed), *(QUICK if args.quick else [])]
 
 

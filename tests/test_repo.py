@@ -46,11 +46,24 @@ def test_torch_is_pinned_to_the_local_cpu_wheel():
 
 
 def test_readme_diff_sizes_are_current():
+    """The README's reading order and docs/variants.md state each pair's diff size."""
+    for page in ("README.md", "docs/variants.md"):
+        claims = re.findall(r"`diff (\w+)\.py (\w+)\.py`: (\d+) changed lines",
+                            (ROOT / page).read_text())
+        assert len(claims) == 3, page
+        for a, b, claimed in claims:
+            assert changed_lines(a, b) == int(claimed), (page, a, b)
+
+
+def test_the_readme_is_a_front_door():
+    """At most 10,000 bytes, the paper's DOI, no commit hash standing in for a description, and
+    every docs/ page it links is there (and every one there is linked)."""
     readme = (ROOT / "README.md").read_text()
-    claims = re.findall(r"`diff (\w+)\.py (\w+)\.py`: (\d+) changed lines", readme)
-    assert claims, "the README has no section on how the variants differ"
-    for a, b, claimed in claims:
-        assert changed_lines(a, b) == int(claimed), (a, b)
+    assert len(readme.encode()) <= 10_000 and "10.3389/fnbot.2023.1185169" in readme
+    for page in [readme, *(p.read_text() for p in (ROOT / "docs").glob("*.md"))]:
+        assert not re.search(r"\bcommit [0-9a-f]{7}\b", page)
+    linked = set(re.findall(r"\]\((docs/[\w-]+\.md)\)", readme))
+    assert linked == {f"docs/{p.name}" for p in (ROOT / "docs").glob("*.md")}
 
 
 def test_results_md_is_the_benchmarks_own_report():
@@ -84,9 +97,9 @@ def test_the_readmes_results_table_is_the_reports_own():
     assert table and table == table_lines(report, "In short")
 
 
-def test_the_readmes_memory_table_is_the_reports_own():
-    """When memory matters holds RESULTS.md's memory table as it is, below the probe's table."""
-    readme, report = (ROOT / "README.md").read_text(), (ROOT / "RESULTS.md").read_text()
+def test_the_memory_pages_table_is_the_reports_own():
+    """docs/memory.md holds RESULTS.md's memory table as it is, below the probe's table."""
+    page, report = (ROOT / "docs" / "memory.md").read_text(), (ROOT / "RESULTS.md").read_text()
     memory = table_lines(report, "## When memory matters")
-    readme_lines = table_lines(readme, "## When memory matters")
+    readme_lines = table_lines(page, "# When memory matters")
     assert memory and readme_lines[-len(memory):] == memory
