@@ -7,6 +7,6 @@ import sys
 
 
 def fail(message):
-    """Bad input ends benchmark.py with one sentence and exit status 2, before anything is written."""
+    """Bad input ends benchmark.py in one sentence and exit status 2, before anything is written."""
     print(f"benchmark.py: error: {message}", file=sys.stderr)
     sys.exit(2)
