@@ -596,11 +596,17 @@ def test_a_second_signal_while_saving_loses_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(WargameEnv, "reset", reset_with_a_signal)
     monkeypatch.setattr(training_run, "plot_progress", plot_after_a_second_signal)
-    handler = signal.getsignal(signal.SIGINT)  # CI starts without a terminal: SIGINT ignored
+    # Ctrl-C's usual meaning, as in a terminal (CI and `&` start with SIGINT ignored)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     flags = [*TINY, "--total-episodes", "100000", "--output-dir", str(tmp_path)]
-    with contextlib.redirect_stdout(open(os.devnull, "w")):
-        assert run_in_process("maddpg", *flags) == 130
+    try:
+        with contextlib.redirect_stdout(open(os.devnull, "w")):
+            assert run_in_process("maddpg", *flags) == 130
+    except KeyboardInterrupt:
+        pytest.fail("the second Ctrl-C escaped as a KeyboardInterrupt")
+    finally:
+        given_back = signal.signal(signal.SIGINT, handler)
+    assert given_back is signal.default_int_handler
     run_dir = only_run_dir(tmp_path)
     assert {"model.pt", "learning_curve.png", "progress.csv"} <= set(os.listdir(run_dir))
     assert torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)["trained_for"][0] == 32
-    assert signal.getsignal(signal.SIGINT) == handler  # given back
