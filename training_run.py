@@ -169,7 +169,7 @@ def load_checkpoint(path, variant, modules=None):
         try:
             module.load_state_dict(saved[name])
         except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError):
-            refuse(variant, f"{path} holds a {name} of another shape than these arguments build")
+            refuse(variant, f"the {name} in {path} does not fit what these arguments build")
     return saved
 
 
