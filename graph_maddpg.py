@@ -77,7 +77,7 @@ class Args:
     critic_lr: float = 1e-3
     """critic learning rate (the paper: 0.01, with which seed 2 fell below random on 3 UAVs)"""
     hidden_dim: int = 16
-    """channels of the two graph-filter layers of actor and critic (the paper: 16)"""
+    """channels of the two graph-filter layers of actor and critic (16: the paper's Graph row)"""
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (not in the paper)"""
     max_grad_norm: float = 0.5
