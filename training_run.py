@@ -92,7 +92,6 @@ def parse_args(script, Args, size_agnostic, network_args, argv=None):
     checkpoint's values of the fields that describe the training are the defaults (a flag typed
     wins), except `network_args`, which built its networks: those a flag may not change. Bad input
     ends in one sentence."""
-
     variant = os.path.splitext(os.path.basename(script))[0]
 
     def fail(message):
@@ -207,8 +206,8 @@ def write_text(path, text):
     write_atomically(path, write)
 
 
-def write_json(path, value):
-    """JSON that a strict reader parses: a NaN or infinite float is written as null."""
+def strict_json(value, **dumps):
+    """json.dumps that a strict reader parses: a NaN or infinite float becomes null."""
     def finite(v):
         if isinstance(v, float) and not math.isfinite(v):
             return None
@@ -216,7 +215,12 @@ def write_json(path, value):
             return {k: finite(x) for k, x in v.items()}
         return [finite(x) for x in v] if isinstance(v, (list, tuple)) else v
 
-    write_text(path, json.dumps(finite(value), indent=2, allow_nan=False))
+    return json.dumps(finite(value), allow_nan=False, **dumps)
+
+
+def write_json(path, value):
+    """A JSON file written whole, that a strict reader parses (strict_json)."""
+    write_text(path, strict_json(value, indent=2))
 
 
 def make_folder(output_dir, exp_name, seed, args):
@@ -401,7 +405,7 @@ class TrainingRun:
 
 def earlier_rows(checkpoint, episodes):
     """The rows of the progress.csv beside a checkpoint, up to its episode count: the start of a
-    resumed run's progress.csv. None when there is none or it cannot be read."""
+    resumed run's progress.csv; none when there is no such file or it cannot be read."""
     path = os.path.join(os.path.dirname(checkpoint), "progress.csv")
     try:
         with open(path, newline="") as f:
@@ -476,13 +480,10 @@ def evaluate(run_dir, policy_factory, args, variant, trained_from=""):
 
 def describe(stats):
     """One printed line for an evaluation."""
-    def number(key, digits):
-        return "-" if stats[key] is None else f"{stats[key]:.{digits}f}"
-
-    steps = "never" if stats["steps_to_goal_mean"] is None else number("steps_to_goal_mean", 1)
+    steps = "never" if stats["steps_to_goal_mean"] is None else f"{stats['steps_to_goal_mean']:.1f}"
     return (f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, "
             f"success {stats['success_rate']:.2f}, steps to goal {steps}, targets covered "
             f"{stats['coverage_at_end']:.2f} at the end ({stats['coverage_mean']:.2f} on average), "
             f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
             f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
-            f"and {stats['speed_at_end']:.3f} units/s, decision {number('decision_ms', 3)} ms")
+            f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms")

@@ -3,10 +3,9 @@ resuming, handing it to a cluster), report.py and claims.py (what RESULTS.md say
 price of an update round), memory.py (what a policy without memory can do where targets are
 reported every k steps). None of it is teaching material: the algorithms are the four scripts."""
 
-import sys
+import functools
 
+import training_run
 
-def fail(message):
-    """Bad input ends benchmark.py in one sentence and exit status 2, before anything is written."""
-    print(f"benchmark.py: error: {message}", file=sys.stderr)
-    sys.exit(2)
+fail = functools.partial(training_run.refuse, "benchmark")
+"""Bad input ends benchmark.py in one sentence and exit status 2, before anything is written."""

@@ -21,7 +21,8 @@ from tqdm import tqdm
 from benchmarking import fail
 from benchmarking.rows import (VARIANTS, command, finished, run_folder, script_path, starts_from,
                                training_args)
-from training_run import WORLD_BEFORE_ITS_OPTIONS, write_atomically, write_json, write_text
+from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically, write_json,
+                          write_text)
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
@@ -124,7 +125,7 @@ def save_records(args, plan):
             "eval": read_json(os.path.join(folder, "eval.json")),
             "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept]}
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    lines = [f"{json.dumps(k)}: {json.dumps(v, allow_nan=False)}"  # a new run: a one-line diff
+    lines = [f"{json.dumps(k)}: {strict_json(v)}"  # a run per line: a new run is a one-line diff
              for k, v in sorted(records.items())]
     write_text(path, "{\n" + ",\n".join(lines) + "\n}\n")
 
