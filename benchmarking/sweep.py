@@ -19,10 +19,10 @@ import tempfile
 from tqdm import tqdm
 
 from benchmarking import fail
-from benchmarking.rows import (VARIANTS, command, finished, run_folder, script_path, starts_from,
-                               training_args)
-from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically, write_json,
-                          write_text)
+from benchmarking.rows import (CURRICULUM, QUICK, VARIANTS, command, finished, run_folder,
+                               script_path, starts_from, training_args)
+from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
+                          write_json, write_text)
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
@@ -139,14 +139,10 @@ def restore_records(args, plan):
         record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
             continue
-        # the world it was trained and scored on (a record older than an option: the world before
-        # it), against the row's today: another world's run runs again
-        recorded, world = WORLD_BEFORE_ITS_OPTIONS | record["args"], training_args(p[0])
-        apart = [f"{k} {recorded[k]} against {world[k]}" for k in WORLD_BEFORE_ITS_OPTIONS
-                 if recorded[k] != world[k]]
+        apart = trained_apart(args, record["args"], *p)
         if apart:
-            print(f"{records_path(args)}: {name} trained on another world ({', '.join(apart)}): "
-                  "its run runs again", file=sys.stderr)
+            print(f"{records_path(args)}: {name} trained with other arguments than its row's "
+                  f"today ({', '.join(apart)}): its run runs again", file=sys.stderr)
             continue
         folder = os.path.join(run_folder(args, *p), record["folder"])
         os.makedirs(folder, exist_ok=True)
@@ -158,6 +154,27 @@ def restore_records(args, plan):
         write_atomically(os.path.join(folder, "progress.csv"), write_progress)
         write_json(os.path.join(folder, "eval.json"), record["eval"])
         os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
+
+
+def trained_apart(args, recorded, variant, num_agents, seed):
+    """The Args a recorded run trained with that its row's run would not train with today, as
+    `name then against now`: a record made before a default changed, or on another world (a record
+    older than a world option: the world before it), runs again. The fields a run of the plan sets
+    itself (its seed, N, the curriculum's or --quick's budget) are not compared."""
+    del seed  # the record is of this seed: the plan's name says so
+    recorded, today = WORLD_BEFORE_ITS_OPTIONS | recorded, training_args(variant)
+    own = {*RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
+    if num_agents != 3:
+        own |= {"total_episodes", *flag_fields(CURRICULUM)}
+    if args.quick:
+        own |= flag_fields(QUICK)
+    return [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
+            for k, v in today.items() if k not in own and recorded.get(k) != v]
+
+
+def flag_fields(flags):
+    """The Args fields that a list of flags sets: --max-steps 50 sets max_steps."""
+    return {f[2:].replace("-", "_") for f in flags if f.startswith("--")}
 
 
 # ---------------------------------------------------------------------- running

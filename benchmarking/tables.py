@@ -26,6 +26,19 @@ def read_progress(folder):
         return list(csv.DictReader(f))
 
 
+def flattens_by(rows, share=0.95, window=0.05):
+    """The first episode by which a training curve has made `share` of its rise: the team return
+    averaged over the last `window` of the run's episodes (robust to the records' thinned rows),
+    from its first value to its last."""
+    episodes = np.array([float(r["episode"]) for r in rows])
+    returns = np.array([float(r["team_return"]) for r in rows])
+    start = np.searchsorted(episodes, episodes - window * episodes[-1], side="right")
+    sums = np.concatenate([[0.0], np.cumsum(returns)])
+    smooth = (sums[1:] - sums[start]) / (np.arange(1, len(rows) + 1) - start)
+    rise = smooth - smooth[0]
+    return int(episodes[np.argmax(rise >= share * rise[-1])])
+
+
 def load_runs(args, variant, num_agents, seeds):
     """(eval.json, last progress.csv row) of every finished run of this row at this N."""
     folders = [finished(run_folder(args, variant, num_agents, seed)) for seed in seeds]
@@ -122,8 +135,8 @@ def short_table(args, variants, seeds):
                           if e else "-" for e in evaluations)
 
     lines = ["| row | seeds | score, N = 3 | success | steps to goal | N = 6: score (success), "
-             "trained on more / zero-shot | N = 9: the same | training s |",
-             "|---|---|---|---|---|---|---|---|"]
+             "trained on more / zero-shot | N = 9: the same | training s | curve flattens by |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for variant in variants:
         runs = load_runs(args, variant, 3, seeds)
         evaluations = [e for e, _ in runs]
@@ -131,13 +144,24 @@ def short_table(args, variants, seeds):
         cells = [variant, str(len(runs)), mean(evaluations, "normalized_score", 3),
                  mean(evaluations, "success_rate", 2), f"{np.mean(steps):.1f}" if steps else "-",
                  *(at_scale(evaluations_at(args, variant, n, seeds)) for n in (6, 9)),
-                 f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-"]
+                 f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-",
+                 flattening_cell(args, variant, seeds)]
         lines.append("| " + " | ".join(cells) + " |")
     oracle = [baseline(args, "oracle", n) for n in (3, 6, 9)]
     steps, success = f"{oracle[0]['steps_to_goal_mean']:.1f}", f"{oracle[0]['success_rate']:.2f}"
     scale = [f"1.00 ({b['success_rate']:.2f})" for b in oracle[1:]]  # its score is 1 by definition
-    lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | - |")
+    lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | - | - |")
     return "\n".join(lines)
+
+
+def flattening_cell(args, variant, seeds):
+    """Where each seed's 3-UAV curve flattens (flattens_by), of the episodes it trained."""
+    folders = [finished(run_folder(args, variant, 3, seed)) for seed in seeds]
+    curves = [read_progress(folder) for folder in folders if folder]
+    if not curves:
+        return "-"
+    each = " / ".join(f"{flattens_by(rows):,}" for rows in curves)
+    return f"{each} of {int(float(curves[0][-1]['episode'])):,}"
 
 
 def memory_table(args, seeds):

@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import benchmark
@@ -217,22 +218,26 @@ def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_pat
     assert sorted(os.listdir(tmp_path)) == ["a-file"]  # nothing made, nothing run
 
 
-def test_a_record_of_another_world_is_reported_and_its_run_runs_again(quick, tmp_path):
-    """A record trained on another world (here: made before share_covered existed, so without it)
-    says so and is not restored, so its run runs on today's world; the other record is restored."""
+@pytest.mark.parametrize("field, apart", [("share_covered", "share_covered False against True"),
+                                          ("policy_delay", "no policy_delay against 2")])
+def test_a_record_of_other_arguments_is_reported_and_its_run_runs_again(field, apart, quick,
+                                                                       tmp_path):
+    """A record made before a field existed, so without it: another world (the world before the
+    option) or an algorithm's default that changed since. It says so and is not restored, so its
+    run runs with today's arguments; the other record is restored."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
     with open(out / "results" / sweep.RECORDS) as f:
         records = json.load(f)
-    del records["maddpg__n3__s1"]["args"]["share_covered"]
+    del records["maddpg__n3__s1"]["args"][field]
     with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
         json.dump(records, f)
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
-        sweep.restore_records(benchmark.parse_args(["--output-dir", str(tmp_path), "--results",
-                                                    str(tmp_path / "RESULTS.md")]),
-                              [(row, 3, 1) for row in ROWS])
-    assert ("maddpg__n3__s1 trained on another world (share_covered False against True): its "
+        sweep.restore_records(benchmark.parse_args(["--quick", "--output-dir", str(tmp_path),
+                                                    "--results", str(tmp_path / "RESULTS.md")]),
+                              [(row, 3, 1) for row in ROWS])  # the records are of a quick sweep
+    assert (f"maddpg__n3__s1 trained with other arguments than its row's today ({apart}): its "
             "run runs again") in stderr.getvalue()
     assert not rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
     assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
@@ -482,8 +487,9 @@ def test_a_record_of_the_wrong_shape_is_said_and_the_rest_are_kept(field, value,
         json.dump(records, f)
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
-        sweep.restore_records(benchmark.parse_args(["--output-dir", str(tmp_path / "out"),
-                                                    "--results", str(tmp_path / "RESULTS.md")]),
+        sweep.restore_records(benchmark.parse_args(["--quick", "--output-dir",
+                                                    str(tmp_path / "out"), "--results",
+                                                    str(tmp_path / "RESULTS.md")]),
                               [(row, 3, 1) for row in ROWS])
     assert f"the record of maddpg__n3__s1 {message}" in stderr.getvalue()
     assert not rows.finished(str(tmp_path / "out" / "runs" / "maddpg__n3__s1"))
@@ -511,3 +517,15 @@ def test_a_run_folder_that_cannot_be_read_counts_as_not_finished(damage, message
     err = capsys.readouterr().err
     assert f"{run_dir}: {message}" in err and "it counts as not finished and runs again" in err
     assert err.count(run_dir) == 1  # said once
+
+
+def test_a_curve_flattens_where_it_has_made_95_percent_of_its_rise():
+    """A return that climbs from 0 to 100 over the first 1,000 of 2,000 episodes, then holds with
+    noise: it flattens near episode 1,000 (the smoothing lags by half its window), from all its
+    rows as from the records' thinned ones."""
+    episodes = np.arange(16, 2001, 16)
+    noise = np.random.default_rng(0).normal(0.0, 3.0, episodes.size)
+    rows_of_run = [{"episode": str(e), "team_return": str(min(e, 1000) / 10 + n)}
+                   for e, n in zip(episodes, noise)]
+    assert 950 <= tables.flattens_by(rows_of_run) <= 1060
+    assert 950 <= tables.flattens_by(rows_of_run[::5] + rows_of_run[-1:]) <= 1100
