@@ -63,9 +63,9 @@ class Args:
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 56_000
+    total_episodes: int = 40_000
     """training episodes (the paper: 25,000): fewer than MADDPG's, as a round costs 2.3x: 1,602 s"""
-    buffer_size: int = 200_000
+    buffer_size: int = 100_000
     """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 256
     """transitions per gradient step (the paper: 1024, a round 3.2x as long as one of 256)"""
@@ -95,6 +95,8 @@ class Args:
     """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
+    policy_delay: int = 2
+    """update rounds per actor update and soft target update (TD3: 2; MADDPG: 1)"""
     update_every: int = 100
     """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
@@ -297,9 +299,9 @@ if __name__ == "__main__":
                   # rows have lost theirs (E rows up, already overwritten)
                   "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
                   "prev_adj": ((N, N), bool), "prev_pos": ((N, 3), np.float32),
-                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
-                     for key in ("actor_h", "critic_h", "next_target_actor_h",
-                                 "next_target_critic_h", "prev_actor_h")}}
+                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in and out
+                     for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h",
+                                 "prev_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     buffer = run.replay_buffer(transition)
@@ -318,7 +320,7 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
+        h = {net: torch.zeros(E, N, args.hidden_dim, device=device) for net in ("actor", "critic")}
         prev = {"obs": np.zeros_like(obs), "adj": np.zeros_like(info["adj"]),  # before the first
                 "pos": np.zeros_like(info["pos"])}  # step: nothing
         prev_actor_h = h["actor"]
@@ -330,17 +332,14 @@ if __name__ == "__main__":
                 actions, _, actor_h = actor(obs_t, comm_graph, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            # every network carries its own state p_i, so each steps here on what the actor saw and
-            # did: the update starts from these stored states (the targets' from their next ones)
+            # the critic carries a state p_i of its own, so it steps here on what the actor saw and
+            # did: the update starts from these stored states, the targets from the next ones (R2D2)
             with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
                 pos_t = torch.as_tensor(info["pos"], device=device)
                 critic_obs_t = torch.as_tensor(info["critic_obs"], device=device)
-                h_next = {"actor": actor_h}
-                _, h_next["critic"] = critic(critic_obs_t, actions_t, pos_t, h["critic"])
-                _, _, h_next["target_actor"] = target_actor(obs_t, comm_graph, h["target_actor"])
-                _, h_next["target_critic"] = target_critic(critic_obs_t, actions_t, pos_t,
-                                                           h["target_critic"])
+                _, critic_h = critic(critic_obs_t, actions_t, pos_t, h["critic"])
+            h_next = {"actor": actor_h, "critic": critic_h}
 
             # TRY NOT TO MODIFY: step the world and count the episode
             if run.should_stop(actions):  # Ctrl-C, SIGTERM or a non-finite action: stop here
@@ -361,8 +360,7 @@ if __name__ == "__main__":
                                "first_step": float(step == 0)}.items():
                 buffer[key][slots] = value
             for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
-                               "next_target_actor_h": h_next["target_actor"],  # the targets' next
-                               "next_target_critic_h": h_next["target_critic"],
+                               "next_actor_h": actor_h, "next_critic_h": critic_h,  # and out
                                "prev_actor_h": prev_actor_h}.items():
                 buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
@@ -384,9 +382,9 @@ if __name__ == "__main__":
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
                     next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
-                                                      batch["next_target_actor_h"])  # a'_j, all j
+                                                      batch["next_actor_h"])  # a'_j, all j
                     next_q, _ = target_critic(batch["next_critic_obs"], next_actions,
-                                              batch["next_pos"], batch["next_target_critic_h"])
+                                              batch["next_pos"], batch["next_critic_h"])
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
                 q, _ = critic(batch["critic_obs"], batch["actions"], batch["pos"],
@@ -397,33 +395,36 @@ if __name__ == "__main__":
                 nn.utils.clip_grad_norm_(critic.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
-                # the actor's state again from the step before, so that the gradient reaches what
-                # that step wrote into it: one step of truncated backpropagation through time
-                prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
-                _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
-                first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
-                h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
-                comm_graph = make_graph(batch["adj"], batch["pos"], device)
-                new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, h_in)  # [batch, N, act]
-                if args.centralised_gradient:  # every a_j from the current actor: one critic call
-                    q_new, _ = critic(batch["critic_obs"], new_actions, batch["pos"],
-                                      batch["critic_h"])
-                else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
-                    q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
-                                                   new_actions, batch["pos"], batch["critic_h"])
-                actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
-                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)
-                actor_optimizer.step()
-                update_rounds += 1
+                # the actor and the targets every policy_delay-th round only (TD3's delayed
+                # policy update): each actor step then follows a critic that moved more
+                if update_rounds % args.policy_delay == 0:
+                    # the actor's state again from the step before, so that the gradient reaches
+                    # what that step wrote into it: one step of truncated backprop through time
+                    prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
+                    _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
+                    first = batch["first_step"][:, None, None] > 0  # no step before: stored zeros
+                    h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
+                    comm_graph = make_graph(batch["adj"], batch["pos"], device)
+                    new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, h_in)  # [b, N, 3]
+                    if args.centralised_gradient:  # every a_j from the current actor: one call
+                        q_new, _ = critic(batch["critic_obs"], new_actions, batch["pos"],
+                                          batch["critic_h"])
+                    else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
+                        q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
+                                                       new_actions, batch["pos"], batch["critic_h"])
+                    actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
+                    actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    nn.utils.clip_grad_norm_(actor.parameters(), args.max_grad_norm)
+                    actor_optimizer.step()
 
-                # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
-                with torch.no_grad():
-                    for net, target in [(actor, target_actor), (critic, target_critic)]:
-                        for param, target_param in zip(net.parameters(), target.parameters()):
-                            target_param.mul_(1.0 - args.tau).add_(args.tau * param)
+                    # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
+                    with torch.no_grad():
+                        for net, target in [(actor, target_actor), (critic, target_critic)]:
+                            for param, target_param in zip(net.parameters(), target.parameters()):
+                                target_param.lerp_(param, args.tau)
+                update_rounds += 1
 
         # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
         losses = (critic_loss, actor_loss)

@@ -62,7 +62,7 @@ class Args:
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 120_000
+    total_episodes: int = 90_000
     """training episodes of all env copies (the paper: 25,000): 3M env steps, 998 s (RESULTS.md)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
@@ -82,6 +82,8 @@ class Args:
     """gradient norm clip (MADDPG: 0.5)"""
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
+    policy_delay: int = 2
+    """update rounds per actor update and soft target update (TD3: 2; MADDPG: 1)"""
     update_every: int = 100
     """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
@@ -279,22 +281,25 @@ if __name__ == "__main__":
                 clip_grad_norm_per_agent_(critic, args.max_grad_norm)
                 critic_optimizer.step()
 
-                new_actions, pre_tanh = actor(batch["obs"])  # [batch, N, act_dim]
-                q_new = critic.q_own_action(batch["critic_obs"], batch["actions"],
-                                            new_actions)  # Eq. (8)
-                actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
-                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                clip_grad_norm_per_agent_(actor, args.max_grad_norm)
-                actor_optimizer.step()
-                update_rounds += 1
+                # the actor and the targets every policy_delay-th round only (TD3's delayed
+                # policy update): each actor step then follows a critic that moved more
+                if update_rounds % args.policy_delay == 0:
+                    new_actions, pre_tanh = actor(batch["obs"])  # [batch, N, act_dim]
+                    q_new = critic.q_own_action(batch["critic_obs"], batch["actions"],
+                                                new_actions)  # Eq. (8)
+                    actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
+                    actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean((0, 2)).sum()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    clip_grad_norm_per_agent_(actor, args.max_grad_norm)
+                    actor_optimizer.step()
 
-                # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
-                with torch.no_grad():
-                    for net, target in [(actor, target_actor), (critic, target_critic)]:
-                        for param, target_param in zip(net.parameters(), target.parameters()):
-                            target_param.mul_(1.0 - args.tau).add_(args.tau * param)
+                    # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
+                    with torch.no_grad():
+                        for net, target in [(actor, target_actor), (critic, target_critic)]:
+                            for param, target_param in zip(net.parameters(), target.parameters()):
+                                target_param.lerp_(param, args.tau)
+                update_rounds += 1
 
         # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
         losses = (critic_loss, actor_loss)

@@ -87,6 +87,8 @@ class Args:
     """carry the actors' GRU states through the episode (--no-actor-rnn: zero them every step)"""
     critic_rnn: bool = True
     """carry the critics' GRU states through the episode (--no-critic-rnn: zero them every step)"""
+    policy_delay: int = 2
+    """update rounds per actor update and soft target update (TD3: 2; MADDPG: 1)"""
     update_every: int = 100
     """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
@@ -245,9 +247,9 @@ if __name__ == "__main__":
                   # the step before, for the actor's second step: kept here, as the ring's oldest
                   # rows have lost theirs (E rows up, already overwritten)
                   "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
-                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in, and targets' next
-                     for key in ("actor_h", "critic_h", "next_target_actor_h",
-                                 "next_target_critic_h", "prev_actor_h")}}
+                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in and out
+                     for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h",
+                                 "prev_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     buffer = run.replay_buffer(transition)
@@ -266,7 +268,7 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = {name: torch.zeros(E, N, args.hidden_dim, device=device) for name in models}  # all at 0
+        h = {net: torch.zeros(E, N, args.hidden_dim, device=device) for net in ("actor", "critic")}
         prev_obs, prev_actor_h = np.zeros_like(obs), h["actor"]  # before the first step: nothing
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
@@ -275,16 +277,13 @@ if __name__ == "__main__":
                 actions, _, actor_h = actor(obs_t, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            # every network carries its own state p_i, so each steps here on what the actor saw and
-            # did: the update starts from these stored states (the targets' from their next ones)
+            # the critic carries a state p_i of its own, so it steps here on what the actor saw and
+            # did: the update starts from these stored states, the targets from the next ones (R2D2)
             with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
                 critic_obs_t = torch.as_tensor(info["critic_obs"], device=device)
-                h_next = {"actor": actor_h}
-                _, h_next["critic"] = critic(critic_obs_t, actions_t, h["critic"])
-                _, _, h_next["target_actor"] = target_actor(obs_t, h["target_actor"])
-                _, h_next["target_critic"] = target_critic(critic_obs_t, actions_t,
-                                                           h["target_critic"])
+                _, critic_h = critic(critic_obs_t, actions_t, h["critic"])
+            h_next = {"actor": actor_h, "critic": critic_h}
 
             # TRY NOT TO MODIFY: step the world and count the episode
             if run.should_stop(actions):  # Ctrl-C, SIGTERM or a non-finite action: stop here
@@ -302,8 +301,7 @@ if __name__ == "__main__":
                                "prev_obs": prev_obs, "first_step": float(step == 0)}.items():
                 buffer[key][slots] = value
             for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
-                               "next_target_actor_h": h_next["target_actor"],  # the targets' next
-                               "next_target_critic_h": h_next["target_critic"],
+                               "next_actor_h": actor_h, "next_critic_h": critic_h,  # and out
                                "prev_actor_h": prev_actor_h}.items():
                 buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
@@ -324,9 +322,9 @@ if __name__ == "__main__":
                 # gradient need reach an earlier step; the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
-                                                      batch["next_target_actor_h"])  # a'_j, all j
+                                                      batch["next_actor_h"])  # a'_j, all j
                     next_q, _ = target_critic(batch["next_critic_obs"], next_actions,
-                                              batch["next_target_critic_h"])  # [batch, N]
+                                              batch["next_critic_h"])  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
                 q, _ = critic(batch["critic_obs"], batch["actions"],
@@ -337,27 +335,30 @@ if __name__ == "__main__":
                 clip_grad_norm_per_agent_(critic, args.max_grad_norm)
                 critic_optimizer.step()
 
-                # the actor's state again from the step before, so that the gradient reaches what
-                # that step wrote into it: one step of truncated backpropagation through time
-                _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
-                first = batch["first_step"][:, None, None] > 0  # no step before: the stored zeros
-                h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
-                new_actions, pre_tanh, _ = actor(batch["obs"], h_in)  # [batch, N, act_dim]
-                q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"], new_actions,
-                                               batch["critic_h"])  # Eq. (8)
-                actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
-                actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean(dim=(0, 2)).sum()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                clip_grad_norm_per_agent_(actor, args.max_grad_norm)
-                actor_optimizer.step()
-                update_rounds += 1
+                # the actor and the targets every policy_delay-th round only (TD3's delayed
+                # policy update): each actor step then follows a critic that moved more
+                if update_rounds % args.policy_delay == 0:
+                    # the actor's state again from the step before, so that the gradient reaches
+                    # what that step wrote into it: one step of truncated backprop through time
+                    _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
+                    first = batch["first_step"][:, None, None] > 0  # no step before: stored zeros
+                    h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
+                    new_actions, pre_tanh, _ = actor(batch["obs"], h_in)  # [batch, N, act_dim]
+                    q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
+                                                   new_actions, batch["critic_h"])  # Eq. (8)
+                    actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
+                    actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean((0, 2)).sum()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    clip_grad_norm_per_agent_(actor, args.max_grad_norm)
+                    actor_optimizer.step()
 
-                # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
-                with torch.no_grad():
-                    for net, target in [(actor, target_actor), (critic, target_critic)]:
-                        for param, target_param in zip(net.parameters(), target.parameters()):
-                            target_param.mul_(1.0 - args.tau).add_(args.tau * param)
+                    # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)
+                    with torch.no_grad():
+                        for net, target in [(actor, target_actor), (critic, target_critic)]:
+                            for param, target_param in zip(net.parameters(), target.parameters()):
+                                target_param.lerp_(param, args.tau)
+                update_rounds += 1
 
         # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
         losses = (critic_loss, actor_loss)

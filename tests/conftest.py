@@ -100,3 +100,17 @@ def assert_each_transition_keeps_the_step_before(finished, fields):
         kept = buffer["prev_" + field][:filled]
         assert (kept[first] == 0).all(), field
         assert (kept[later] == buffer[field][later - args.num_envs]).all(), field
+
+
+def assert_targets_start_from_the_stored_next_states(finished):
+    """Only the actor and the critic step while acting; the target networks start from their next
+    states (R2D2's stored state): next_<net>_h of a transition is <net>_h of the row one step later
+    of the same copy (E rows down the ring), and never zero, as a GRU's output after a step."""
+    buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
+    last = (np.arange(filled) // args.num_envs) % args.max_steps == args.max_steps - 1
+    within = np.flatnonzero(~last[:filled - args.num_envs])
+    for net in ("actor", "critic"):
+        stored_next = buffer[f"next_{net}_h"][:filled]
+        assert (stored_next[within] == buffer[f"{net}_h"][within + args.num_envs]).all(), net
+        assert (np.abs(stored_next).sum(axis=(1, 2)) > 0).all(), net
+    assert not any(key.startswith("next_target") for key in buffer)

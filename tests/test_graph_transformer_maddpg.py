@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before, only_run_dir,
-                      read_json, run_for_globals)
+from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before,
+                      assert_targets_start_from_the_stored_next_states, only_run_dir, read_json,
+                      run_for_globals)
 from env_wargame import WargameEnv
 
 # definitions only
@@ -149,6 +150,10 @@ def test_states_reset_at_every_episode_start_and_carry_within(finished):
 
 def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):
     assert_each_transition_keeps_the_step_before(finished, ["obs", "adj", "pos", "actor_h"])
+
+
+def test_targets_start_from_the_stored_next_states(finished):
+    assert_targets_start_from_the_stored_next_states(finished)
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, assert_each_transition_keeps_the_step_before, run_for_globals
+from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before,
+                      assert_targets_start_from_the_stored_next_states, run_for_globals)
 from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
@@ -29,7 +30,7 @@ def finished(request, tmp_path_factory):
 
 def test_stored_states_have_the_buffer_layout(finished):
     buffer, args = finished["buffer"], finished["args"]
-    for key in ("actor_h", "critic_h", "next_target_actor_h", "next_target_critic_h"):
+    for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h"):
         assert buffer[key].shape == (args.buffer_size, N, HIDDEN)
         assert buffer[key].dtype == np.float32
 
@@ -44,9 +45,10 @@ def test_states_reset_to_zero_at_every_episode_start(finished):
         assert np.all(buffer[key][:filled][first] == 0), key
         # carried within the episode
         assert np.all(np.abs(buffer[key][:filled][later]).sum(axis=(1, 2)) > 0), key
-    for key in ("next_target_actor_h", "next_target_critic_h"):
-        # the state after a step is never 0
-        assert np.all(np.abs(buffer[key][:filled]).sum(axis=(1, 2)) > 0), key
+
+
+def test_targets_start_from_the_stored_next_states(finished):
+    assert_targets_start_from_the_stored_next_states(finished)
 
 
 def test_stored_states_chain_through_the_episode(finished):
@@ -62,9 +64,7 @@ def test_stored_states_chain_through_the_episode(finished):
     for t in range(4):
         assert np.allclose(buffer["actor_h"][step[t]], h.numpy(), atol=1e-6)
         h = initial_actor(torch.as_tensor(buffer["obs"][step[t]]), h)[2].detach()
-        # the target actor started as a copy, so its next state is the actor's next state, stored
-        # one row earlier
-        assert np.allclose(buffer["next_target_actor_h"][step[t]], h.numpy(), atol=1e-6)
+        assert np.allclose(buffer["next_actor_h"][step[t]], h.numpy(), atol=1e-6)
 
 
 def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):

@@ -84,6 +84,17 @@ def test_checkpoint_holds_state_dicts_and_args(algorithm, trained_run):
     assert {"actor", "critic", "target_actor", "target_critic"} <= set(saved)
 
 
+def test_the_actor_and_the_targets_move_every_policy_delay_th_round(algorithm, trained_run):
+    """TD3's delayed policy update: the critic steps every round, the actor (and the soft update of
+    both targets) in rounds 0, 2, 4, ... only, so its Adam has counted half the rounds, rounded up;
+    --policy-delay 1 is MADDPG's schedule, every network every round."""
+    saved = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
+    rounds, delay = saved["trained_for"][2], saved["args"]["policy_delay"]
+    assert rounds > 2 and delay == 2
+    for optimizer, steps in [("critic_optimizer", rounds), ("actor_optimizer", -(-rounds // 2))]:
+        assert {float(s["step"]) for s in saved[optimizer]["state"].values()} == {steps}, optimizer
+
+
 def test_same_seed_same_progress(algorithm, trained_run, tmp_path):
     assert run_in_process(algorithm, *TINY, "--output-dir", str(tmp_path)) == 0
     first, second = read_progress(trained_run(algorithm)), read_progress(only_run_dir(tmp_path))
@@ -360,7 +371,7 @@ def test_init_from_a_run_of_the_same_n_resumes_it(algorithm, trained_run, tmp_pa
     resumed = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
     episodes, steps, rounds = resumed["trained_for"]
     assert (episodes, steps) == (96, 2400) and rounds > first["trained_for"][2] > 0
-    adam_steps = [state["step"] for state in resumed["actor_optimizer"]["state"].values()]
+    adam_steps = [state["step"] for state in resumed["critic_optimizer"]["state"].values()]
     assert all(step == rounds for step in adam_steps)  # Adam's moments went on too
     assert read_json(os.path.join(run_dir, "args.json"))["buffer_size"] == 2000  # TINY's, kept
 
