@@ -64,9 +64,9 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 40_000
-    """training episodes (the paper: 25,000): fewer than MADDPG's, as a round costs 2.3x: 1,602 s"""
+    """training episodes (the paper: 25,000): flattens by 21-23k (seeds 1-3); the rest: zero-shot"""
     buffer_size: int = 100_000
-    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale; 1e5: 1 GB peak"""
     batch_size: int = 256
     """transitions per gradient step (the paper: 1024, a round 3.2x as long as one of 256)"""
     gamma: float = 0.95
@@ -96,7 +96,7 @@ class Args:
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
-    """update rounds per actor update and soft target update (TD3: 2; MADDPG: 1)"""
+    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): a round 30% cheaper"""
     update_every: int = 100
     """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
     learning_starts: int = 25_600
