@@ -41,10 +41,10 @@ VARIANTS |= MEMORY_ROWS
 GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
 """the scripts whose networks act for any N: at scale their rows run the curriculum"""
 CURRICULUM_NUM_AGENTS = 6
-CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05"
+CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05 --policy-delay 1"
               " --eval-num-agents 3 9").split()
 """a graph row at scale (docs/scale.md): on 6 UAVs from its 3-UAV run, in episodes of 50
-steps, with little noise"""
+steps, with little noise, the actor stepped every round"""
 QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
          " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20").split()
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""
