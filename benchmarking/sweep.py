@@ -139,7 +139,7 @@ def restore_records(args, plan):
         record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
             continue
-        apart = trained_apart(args, record["args"], *p)
+        apart = trained_apart(args, record["args"], p[0], p[1])
         if apart:
             print(f"{records_path(args)}: {name} trained with other arguments than its row's "
                   f"today ({', '.join(apart)}): its run runs again", file=sys.stderr)
@@ -156,12 +156,11 @@ def restore_records(args, plan):
         os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
 
 
-def trained_apart(args, recorded, variant, num_agents, seed):
+def trained_apart(args, recorded, variant, num_agents):
     """The Args a recorded run trained with that its row's run would not train with today, as
     `name then against now`: a record made before a default changed, or on another world (a record
     older than a world option: the world before it), runs again. The fields a run of the plan sets
     itself (its seed, N, the curriculum's or --quick's budget) are not compared."""
-    del seed  # the record is of this seed: the plan's name says so
     recorded, today = WORLD_BEFORE_ITS_OPTIONS | recorded, training_args(variant)
     own = {*RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
     if num_agents != 3:

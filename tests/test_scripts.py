@@ -86,8 +86,8 @@ def test_checkpoint_holds_state_dicts_and_args(algorithm, trained_run):
 
 def test_the_actor_and_the_targets_move_every_policy_delay_th_round(algorithm, trained_run):
     """TD3's delayed policy update: the critic steps every round, the actor (and the soft update of
-    both targets) in rounds 0, 2, 4, ... only, so its Adam has counted half the rounds, rounded up;
-    --policy-delay 1 is MADDPG's schedule, every network every round."""
+    both targets) in rounds 0, 2, 4, ... only, so its Adam has counted half the rounds, rounded
+    up."""
     saved = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
     rounds, delay = saved["trained_for"][2], saved["args"]["policy_delay"]
     assert rounds > 2 and delay == 2
