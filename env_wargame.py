@@ -473,24 +473,32 @@ def rollout(env, act_fn, seed, record_frames=False):
     over the steps (success is all or nothing, coverage shows how close a policy
     for many UAVs comes); uncovered_gap_at_end [E, N], the gap of each target no
     UAV covers at the last step (NaN where one does), which tells a policy that
-    stops just short of its targets from one that leaves some alone; with
-    record_frames, the frames of copy 0.
+    stops just short of its targets from one that leaves some alone;
+    kth_target_steps [E, N], column k - 1 the step by which k targets have each
+    been covered at least once (NaN if never), and flight_to_goal [E], the
+    horizontal distance all UAVs flew until every target was covered (NaN if
+    never), which tell a team that splits the targets from one that sends a UAV
+    across the arena for the last; with record_frames, the frames of copy 0.
     """
     obs, info = env.reset(seed=seed)
     E, N = env.num_envs, env.num_agents
     returns = np.zeros((E, N))
     steps_to_goal = np.full(E, np.nan)
     collisions, detections, coverage_sum = np.zeros(E), np.zeros(E), np.zeros(E)
+    first_covered, flight = np.full((E, N), np.nan), np.zeros(E)  # [E, target], [E]
     frames = [env.frame()] if record_frames else []
     for t in range(1, env.max_steps + 1):
+        xy_before = env.xy
         obs, rewards, terminated, truncated, info = env.step(act_fn(obs, info))
         returns += rewards
+        flight += np.isnan(steps_to_goal) * np.linalg.norm(env.xy - xy_before, axis=-1).sum(-1)
         steps_to_goal[np.isnan(steps_to_goal) & info["success"]] = t
         collisions += info["collisions"]
         detections += info["detected"].sum(axis=-1)
         target_gap = np.linalg.norm(env.targets[:, None] - info["pos"][:, :, None, :2], axis=-1)
         target_gap = target_gap.min(axis=1)  # [E, target]: to the nearest UAV
         coverage_sum += (target_gap < env.goal_radius).mean(axis=-1)
+        first_covered[np.isnan(first_covered) & (target_gap < env.goal_radius)] = t
         if record_frames:
             frames.append(env.frame())
     covered = target_gap < env.goal_radius
@@ -499,11 +507,15 @@ def rollout(env, act_fn, seed, record_frames=False):
             "collisions": collisions, "detections": detections,
             "target_gap_at_end": target_gap, "speed_at_end": np.linalg.norm(env.vel, axis=-1),
             "coverage_at_end": covered.mean(axis=-1), "coverage_mean": coverage_sum / env.max_steps,
-            "uncovered_gap_at_end": np.where(covered, np.nan, target_gap), "frames": frames}
+            "uncovered_gap_at_end": np.where(covered, np.nan, target_gap),
+            "kth_target_steps": np.sort(first_covered, axis=1),  # NaN sorts last
+            "flight_to_goal": np.where(np.isnan(steps_to_goal), np.nan, flight), "frames": frames}
 
 
 def summarize(result):
-    """Means over episodes of a rollout, in the keys that eval.json uses."""
+    """Means over episodes of a rollout, in the keys that eval.json uses. The k-th target's step
+    is a median over every episode, one that never covers k targets counting as never: None once
+    half of them do not; the flight's is over the episodes that covered every target."""
     reached = result["steps_to_goal"][result["success"]]
     means = {key: float(result[key].mean()) for key in (
         "collisions", "detections", "target_gap_at_end", "speed_at_end", "coverage_at_end",
@@ -514,13 +526,22 @@ def summarize(result):
             "success_rate": float(result["success"].mean()),
             "steps_to_goal_mean": float(reached.mean()) if reached.size else None,
             "steps_to_goal_std": float(reached.std()) if reached.size else None,
-            **means, "uncovered_gap_median": median_or_none(result["uncovered_gap_at_end"])}
+            **means, "uncovered_gap_median": median_or_none(result["uncovered_gap_at_end"]),
+            "kth_target_steps_median": [median_counting_never(steps)
+                                        for steps in result["kth_target_steps"].T],
+            "flight_to_goal_median": median_or_none(result["flight_to_goal"])}
 
 
 def median_or_none(values):
     """The median of the values that are not NaN, None when there are none (JSON has no NaN)."""
     values = values[~np.isnan(values)]
     return float(np.median(values)) if values.size else None
+
+
+def median_counting_never(steps):
+    """The median of steps [episodes] where NaN is never (after every step), None if never."""
+    median = float(np.median(np.where(np.isnan(steps), np.inf, steps)))
+    return median if math.isfinite(median) else None
 
 
 @functools.lru_cache(maxsize=None)
@@ -551,6 +572,8 @@ def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=Fals
     base = baselines(num_agents, episodes=episodes, max_steps=max_steps, **env_kwargs)
     stats["normalized_score"] = float(normalized_score(stats["team_return"], base))
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
+    stats["oracle"] = {key: base["oracle"][key]  # the same episodes, the matching's timing
+                       for key in ("kth_target_steps_median", "flight_to_goal_median")}
     stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps, **env_kwargs)
     return stats, result["frames"]
 

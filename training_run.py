@@ -479,11 +479,20 @@ def evaluate(run_dir, policy_factory, args, variant, trained_from=""):
 
 
 def describe(stats):
-    """One printed line for an evaluation."""
+    """The printed lines of an evaluation: its summary, then the k-th target's timing."""
     steps = "never" if stats["steps_to_goal_mean"] is None else f"{stats['steps_to_goal_mean']:.1f}"
     return (f"eval N={stats['num_agents']}: normalized score {stats['normalized_score']:.3f}, "
             f"success {stats['success_rate']:.2f}, steps to goal {steps}, targets covered "
             f"{stats['coverage_at_end']:.2f} at the end ({stats['coverage_mean']:.2f} on average), "
             f"return per agent {np.mean(stats['return_per_agent']):.2f}, collisions "
             f"{stats['collisions']:.2f}, at the end {stats['target_gap_at_end']:.3f} from a target "
-            f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms")
+            f"and {stats['speed_at_end']:.3f} units/s, decision {stats['decision_ms']:.3f} ms\n"
+            f"  k-th target first covered by step {timing(stats['kth_target_steps_median'])} "
+            f"(oracle {timing(stats['oracle']['kth_target_steps_median'])}), flight until all "
+            f"are {timing([stats['flight_to_goal_median']], '.2f')} "
+            f"(oracle {timing([stats['oracle']['flight_to_goal_median']], '.2f')}), medians")
+
+
+def timing(values, spec="g"):
+    """Medians as 5/8/13, a "-" for one that is never reached."""
+    return "/".join("-" if v is None else format(v, spec) for v in values)

@@ -353,6 +353,52 @@ def test_coverage_counts_the_targets_with_a_uav_on_them():
     assert base["oracle"]["uncovered_gap_median"] is None  # it leaves no target uncovered
 
 
+def test_rollout_times_the_kth_target_and_the_flight_until_all_are_covered():
+    """A scripted episode: UAV 0 lands on target 0 at step 1, UAV 2 flies to target 2 at step 2,
+    UAV 1 to target 1 at step 3; the flight counts every move until then and none after."""
+    env = WargameEnv(num_agents=3, max_steps=5)
+    targets = [[[0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]]
+    path = np.array([[[0.5, 0.5], [-0.9, 0.9], [0.0, 0.9]],  # after step 1
+                     [[0.5, 0.5], [-0.9, 0.9], [0.5, -0.5]],  # 2
+                     [[0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]],  # 3: every target covered
+                     [[0.9, 0.9], [-0.5, -0.5], [0.5, -0.5]]])  # 4: flown after the goal
+    start = []
+
+    def follow_path(obs, info):  # teleports; zero velocity and thrust keep each UAV in place
+        start.append(env.xy[0].copy())
+        t = min(len(start), len(path)) - 1
+        env.place(xy=path[None, t], vel=np.zeros((1, 3, 2)), targets=targets)
+        return np.zeros((1, 3, 3), np.float32)
+
+    result = env_wargame.rollout(env, follow_path, seed=0)
+    assert result["steps_to_goal"][0] == 3
+    assert result["kth_target_steps"][0].tolist() == [1, 2, 3]
+    moves = np.linalg.norm(np.diff(np.concatenate([start[:1], path[:3]]), axis=0), axis=-1)
+    assert result["flight_to_goal"][0] == pytest.approx(moves.sum())
+    summary = env_wargame.summarize(result)
+    assert summary["kth_target_steps_median"] == [1, 2, 3]
+    assert summary["flight_to_goal_median"] == pytest.approx(moves.sum())
+
+
+def test_the_kth_target_median_counts_the_episodes_that_never_get_there():
+    """Of three episodes one covers a second target: the median second is never (None); both
+    that cover a first count, at their steps, beside the one that never does."""
+    steps = np.array([[2.0, 9.0], [4.0, np.nan], [np.nan, np.nan]])
+    assert [env_wargame.median_counting_never(k) for k in steps.T] == [4.0, None]
+
+
+def test_evaluation_times_the_oracle_on_the_same_episodes():
+    """eval.json's oracle timing is the oracle's on the evaluation episodes: it takes its
+    targets one after the other, the last by the step it covers them all."""
+    stand_still = lambda: lambda obs, info: np.zeros((*obs.shape[:2], 3))
+    stats, _ = env_wargame.evaluate(stand_still, 3, 8, 30)
+    oracle = env_wargame.baselines(3, episodes=8, max_steps=30)["oracle"]
+    assert stats["oracle"]["kth_target_steps_median"] == oracle["kth_target_steps_median"]
+    kth = oracle["kth_target_steps_median"]
+    assert kth == sorted(kth) and kth[-1] <= 30 and oracle["flight_to_goal_median"] > 0
+    assert stats["flight_to_goal_median"] is None  # standing still covers nothing
+
+
 @pytest.mark.parametrize("suffix", ["png", "gif"])
 @pytest.mark.parametrize("report_every", [1, 3])
 def test_render_episode_writes_a_picture(tmp_path, suffix, report_every):
