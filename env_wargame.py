@@ -20,6 +20,10 @@ EPC) each thing is priced on its own, the same at every N:
         + cover_bonus * (targets a UAV is within goal_radius of)
         - collision_price * (colliding pairs) - detect_penalty * (UAVs a radar sees)
 
+`reward="matching"` (EMP, Agarwal et al. 2019) reads each target's distance
+to the UAV that the minimum-cost matching of UAVs to targets gives it, not to
+the nearest: a UAV two share a target with is pulled to one nobody covers.
+
 `reward="eq10"` is Eq. (10) of the paper as printed: -beta in a step with any
 collision, else -sum_targets min_i |p_i - g_target|, the same detection term.
 beta defaults to N times the arena's diagonal, the smallest value for which
@@ -74,8 +78,9 @@ PIXELS_PER_UNIT = 100.0
 UAV_COLLISION_TYPE = 1
 EVAL_SEED = 1_000_003
 """seed of the fixed evaluation episodes; training runs seed their envs from small integers"""
-REWARDS = ("eq10", "coverage")
-"""the reward's forms: Eq. (10) as the paper prints it, and one that pays for covering a target"""
+REWARDS = ("eq10", "coverage", "matching")
+"""the reward's forms: Eq. (10) as the paper prints it, one that pays for covering a target, and
+that one with each target's distance read to the UAV the optimal matching gives it"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
 MAX_COPIES = 4096
 """the most copies of the world one Space holds: a reset rebuilds the Space, whose cost grows with
@@ -226,8 +231,12 @@ class WargameEnv:
 
         m = self._measure()
         info = self._info(m)
-        # E_c read per target: the distance from each target to its nearest UAV
-        coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
+        # E_c read per target: the distance from each target to its nearest UAV (or its matched)
+        if self.reward == "matching":
+            match = min_cost_matching(m["target_dist"])[..., None]  # [E, N, 1]: target of each UAV
+            coverage_cost = np.take_along_axis(m["target_dist"], match, axis=2).sum(axis=(1, 2))
+        else:
+            coverage_cost = m["target_dist"].min(axis=1).sum(axis=-1)
         covered = (m["target_dist"] < self.goal_radius).any(axis=1).sum(axis=-1)
         team_reward = self.team_reward(coverage_cost, covered, self._collisions,
                                        info["detected"].sum(axis=-1))
@@ -242,7 +251,7 @@ class WargameEnv:
         pairs and UAVs seen by a radar this step."""
         if self.reward == "eq10":  # as printed: a step with a collision costs beta, nothing else
             team_reward = np.where(collisions > 0, -self.beta, -coverage_cost)  # Eq. (10)
-        else:  # "coverage": each term per target or per pair, on the scale of 3 UAVs at every N
+        else:  # "coverage", "matching": each term per target or per pair, the scale of 3 UAVs
             team_reward = (-coverage_cost / self._distance_scale + self.cover_bonus * covered
                            - self.collision_price * collisions)
         return team_reward - self.detect_penalty * detected

@@ -57,7 +57,7 @@ class Args:
     capture_gif: bool = True
     """also animate the first evaluation episode (trajectory.gif, a few seconds)"""
     reward: str = "coverage"
-    """the reward trained on and scored: coverage (see env) or eq10 (the paper's, as printed)"""
+    """the reward trained on and scored: coverage (see env), matching (EMP) or eq10 (the paper's)"""
     share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
     target_report_every: int = 1

@@ -1,5 +1,7 @@
 """The shared world: shapes, determinism, physics rules, reward, baselines, pictures."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -228,6 +230,25 @@ def test_reward_is_the_coverage_term_of_eq_10():
     _, rewards, _, _, _ = env.step(np.zeros((1, 3, 3)))
     distances = np.linalg.norm(targets[0][:, None] - env.xy[0][None], axis=-1)  # [target, uav]
     assert rewards[0, 0] == pytest.approx(-distances.min(axis=1).sum(), rel=1e-5)
+
+
+def test_the_matching_reward_reads_each_target_to_its_matched_uav():
+    """UAV 2 sits between targets 1 and 2, the nearest to both; UAVs 0 and 1 share target 0. The
+    coverage reward prices targets 1 and 2 at 0.5 each; the matching gives UAV 2 one of them and
+    UAV 1 (or 0) the other, so it prices the pair at 0.5 plus a crossing of the arena."""
+    targets = np.array([[[0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]])
+    xy = np.array([[[0.5, 0.5], [0.55, 0.5], [0.0, -0.5]]])
+    rewards = {}
+    for reward in ("coverage", "matching"):
+        env = quiet_env(num_agents=3, reward=reward)
+        env.place(xy=xy, z=[[0.1, 0.4, 0.7]], vel=np.zeros((1, 3, 2)), targets=targets)
+        rewards[reward] = env.step(np.zeros((1, 3, 3)))[1][0, 0]
+    distances = np.linalg.norm(targets[0][:, None] - env.xy[0][None], axis=-1)  # [target, uav]
+    matched = min(sum(distances[t, u] for t, u in enumerate(uavs))
+                  for uavs in itertools.permutations(range(3)))
+    assert matched == pytest.approx(1.5 + 0.00125, abs=1e-3)  # by hand: 0 + 0.5 + 1.00125
+    assert rewards["coverage"] - rewards["matching"] == pytest.approx(
+        matched - distances.min(axis=1).sum(), rel=1e-5)
 
 
 def test_radar_sees_high_flight_from_far_and_misses_low_flight():
@@ -499,7 +520,7 @@ def test_the_coverage_rewards_prices_do_not_grow_with_n():
 
 
 def test_an_unknown_reward_is_refused():
-    with pytest.raises(ValueError, match="reward must be one of eq10, coverage"):
+    with pytest.raises(ValueError, match="reward must be one of eq10, coverage, matching"):
         WargameEnv(reward="points")
 
 
