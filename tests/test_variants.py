@@ -8,7 +8,7 @@ import pytest
 from conftest import ALGORITHMS, ROOT, changed_lines
 
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
-MEASURED_DIFFS = {("maddpg", "rmaddpg"): 135,
+MEASURED_DIFFS = {("maddpg", "rmaddpg"): 133,
                   ("maddpg", "graph_maddpg"): 147,
                   ("graph_maddpg", "graph_transformer_maddpg"): 222}
 """changed lines (`diff a.py b.py | grep -c '^[<>]'`) of each pair as the README states them"""
