@@ -292,10 +292,9 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert neither_ran in text
     # one of two ran; each claim names what its rows differ in, the Args read off the scripts
     rnn_claim = next(line for line in text.splitlines() if "| RMADDPG earns more than" in line)
-    episodes = [rows.script_defaults(s, "total_episodes")["total_episodes"]
-                for s in ("rmaddpg", "maddpg")]  # the budgets as the scripts set them today
-    assert ("| a GRU in every network; Args: buffer_size 200,000 against 1,000,000, total_episodes "
-            "{:,} against {:,} |".format(*episodes)) in rnn_claim
+    buffers = [rows.script_defaults(s, "buffer_size")["buffer_size"] for s in ("rmaddpg", "maddpg")]
+    assert ("| a GRU in every network; Args: buffer_size {:,} against {:,} |".format(*buffers)
+            in rnn_claim)  # the same budgets: only what differs is named
     assert "| return per agent: MADDPG " in rnn_claim
     assert ("| Attention earns more than graph convolution | attention against graph filters in "
             "both networks; Args: actor_transformer True against False, critic_transformer True "

@@ -228,7 +228,7 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--exp-name ../../x", "--exp-name must be a plain folder name"),
     ("--exp-name a/b", "--exp-name must be a plain folder name"),
     ("--exp-name ..", "--exp-name must be a plain folder name"),
-    ("--reward points", "--reward must be one of eq10, coverage, got 'points'"),
+    ("--reward points", "--reward must be one of eq10, coverage, matching, got 'points'"),
     ("--buffer-size 1000000000000", "--buffer-size 1000000000000 needs 1,523,643.7 GiB of memory"),
     ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file cannot hold a run folder"),
     ("--output-dir {tmp}/a-file/runs", "--output-dir {tmp}/a-file/runs cannot hold a run folder"),
