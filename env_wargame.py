@@ -506,11 +506,11 @@ def rollout(env, act_fn, seed, record_frames=False):
         detections += info["detected"].sum(axis=-1)
         target_gap = np.linalg.norm(env.targets[:, None] - info["pos"][:, :, None, :2], axis=-1)
         target_gap = target_gap.min(axis=1)  # [E, target]: to the nearest UAV
-        coverage_sum += (target_gap < env.goal_radius).mean(axis=-1)
-        first_covered[np.isnan(first_covered) & (target_gap < env.goal_radius)] = t
+        covered = target_gap < env.goal_radius  # [E, target]; after the loop: at the last step
+        coverage_sum += covered.mean(axis=-1)
+        first_covered[np.isnan(first_covered) & covered] = t
         if record_frames:
             frames.append(env.frame())
-    covered = target_gap < env.goal_radius
     return {"team_return": returns[:, 0], "return_per_agent": returns,
             "success": ~np.isnan(steps_to_goal), "steps_to_goal": steps_to_goal,
             "collisions": collisions, "detections": detections,

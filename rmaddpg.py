@@ -64,7 +64,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 90_000
-    """training episodes of all env copies (the paper: 25,000): MADDPG's; flattens by 65k, seed 1"""
+    """training episodes (the paper: 25,000): MADDPG's; the curve flattens by 36-65k (seeds 1-3)"""
     buffer_size: int = 200_000
     """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 1024
