@@ -81,6 +81,12 @@ def parse_args(argv):
              "targets are reported every k steps (--target-report-every), and print the table")
     add("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     args = parser.parse_args(argv)
+    for name in ("variants", "seeds", "num_agents"):
+        given = getattr(args, name)
+        repeated = sorted({str(v) for v in given if given.count(v) > 1})
+        if repeated:
+            fail(f"--{name.replace('_', '-')} names {', '.join(repeated)} more than once: each "
+                 "run of the plan is one row, seed and UAV count")
     if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
         fail(f"--output-dir {args.output_dir} is a file, not a folder for the runs")
     if args.results:
@@ -119,8 +125,10 @@ def main(argv=None):
         sweep.print_commands(args, plan, argv)
         return 0
     if args.report_only and not os.path.isdir(args.output_dir):
+        hint = (f"and the records beside --results {args.results} hold no run of this plan"
+                if args.results else "(give --results to restore the recorded runs there)")
         fail(f"--report-only reports the runs in --output-dir {args.output_dir}, which does not "
-             "exist (give --results to restore the recorded runs there)")
+             f"exist {hint}")
     if args.report_only:
         failed = []
     elif args.re_evaluate:

@@ -82,10 +82,24 @@ REWARDS = ("eq10", "coverage", "matching")
 """the reward's forms: Eq. (10) as the paper prints it, one that pays for covering a target, and
 that one with each target's distance read to the UAV the optimal matching gives it"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
+"""the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
 MAX_COPIES = 4096
 """the most copies of the world one Space holds: a reset rebuilds the Space, whose cost grows with
 the square of the copies (2,000 copies: 0.8 s, 4,000: 2.9 s, 20,000: 320 s)"""
-"""the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
+MAX_AGENTS = 64
+"""the most UAVs (and targets) a world holds: the observations and the oracle's matching grow
+with N^2, a transformer critic's rows with N^3"""
+MAX_STEPS = 10_000
+"""the longest episode, so that every rollout ends (the paper's are 25 steps, evaluation's 100)"""
+COUNT_LIMITS = {"num_envs": MAX_COPIES, "num_agents": MAX_AGENTS, "num_radars": MAX_AGENTS,
+                "max_steps": MAX_STEPS, "substeps": 1000}
+"""the largest of the world's counts that are bounded (the others are positive integers)"""
+POSITIVE = ("arena_size", "uav_radius", "goal_radius", "max_speed", "max_accel", "climb_rate", "dt")
+REAL_ARGUMENTS = (*POSITIVE, "comm_range", "sensor_range", "damping", "z_min", "z_max",
+                  "z_separation", "radar_range_low", "radar_range_high", "detect_penalty",
+                  "collision_price", "cover_bonus")
+"""the world's arguments that are finite numbers: POSITIVE ones divide or scale, the others are at
+least 0 (beta too, when given)"""
 
 
 class WargameEnv:
@@ -107,26 +121,42 @@ class WargameEnv:
                  detect_penalty=0.1, reward="coverage", beta=None, collision_price=2.0,
                  cover_bonus=1.0, share_covered=True, target_report_every=1, dt=0.1,
                  substeps=None):
+        given = locals()
+        numbers = {name: given[name] for name in REAL_ARGUMENTS} | (
+            {} if beta is None else {"beta": beta})
+        for name, value in numbers.items():
+            if not (isinstance(value, (int, float, np.integer, np.floating))
+                    and not isinstance(value, bool) and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            if name in POSITIVE and not value > 0:
+                raise ValueError(f"{name} must be positive, got {value!r}")
+            if name not in POSITIVE and not value >= 0:
+                raise ValueError(f"{name} must be non-negative, got {value!r}")
+        if not damping <= 1:
+            raise ValueError(f"damping must be in [0, 1] (the velocity lost per step), "
+                             f"got {damping!r}")
+        if not z_min < z_max:
+            raise ValueError(f"z_min must be below z_max, got {z_min} and {z_max}")
         if substeps is None:
             # pymunk sees a contact only at a substep's end: two UAVs at top speed close by at most
             # half a radius per substep, so no centre ever gets inside the other's disc (with 2
             # substeps 30% of head-on crossings went through; tests/test_env.py has the probe)
             substeps = math.ceil(2 * max_speed * dt / (uav_radius / 2))
-        positive = dict(num_agents=num_agents, num_envs=num_envs, max_steps=max_steps,
-                        k_targets=k_targets, k_mates=k_mates, k_radars=k_radars,
-                        comm_neighbours=comm_neighbours, target_report_every=target_report_every,
-                        substeps=substeps)
-        for name, value in positive.items():
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if num_envs > MAX_COPIES:
-            raise ValueError(f"num_envs must be at most {MAX_COPIES} (MAX_COPIES), got {num_envs}")
         if num_radars is None:
             num_radars = max(1, round(2 * num_agents / 3))  # 2 radars per 3 UAVs at every N
-        if not isinstance(num_radars, (int, np.integer)) or num_radars < 0:
-            raise ValueError(f"num_radars must be a non-negative integer, got {num_radars!r}")
-        if not z_min < z_max:
-            raise ValueError(f"z_min must be below z_max, got {z_min} and {z_max}")
+        counts = dict(num_agents=num_agents, num_radars=num_radars, num_envs=num_envs,
+                      max_steps=max_steps, k_targets=k_targets, k_mates=k_mates,
+                      k_radars=k_radars, comm_neighbours=comm_neighbours,
+                      target_report_every=target_report_every, substeps=substeps)
+        for name, value in counts.items():
+            least, most = (0 if name == "num_radars" else 1), COUNT_LIMITS.get(name)
+            if (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
+                    or value < least or (most and value > most)):
+                within = f"in [{least}, {most}]" if most else "a positive integer"
+                raise ValueError(f"{name} must be {'an integer ' * bool(most)}{within}, "
+                                 f"got {value!r}")
+        if type(share_covered) is not bool:
+            raise ValueError(f"share_covered must be True or False, got {share_covered!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         self.num_agents, self.num_radars = num_agents, num_radars
@@ -393,6 +423,8 @@ class WargameEnv:
 
     def _check_actions(self, actions):
         expected = (self.num_envs, self.num_agents, self.act_dim)
+        if np.iscomplexobj(actions):
+            raise TypeError("actions must be real numbers, got complex ones")
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape [num_envs, num_agents, 3] = "
@@ -411,6 +443,8 @@ class WargameEnv:
         low to stay under the radar horizon, and stacks UAVs that close in on
         each other at separate altitudes.
         """
+        if self._t is None:
+            raise RuntimeError("call reset() first: the oracle acts in a running episode")
         match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
         goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
@@ -429,6 +463,11 @@ class WargameEnv:
 
     def frame(self, env_index=0):
         """A snapshot of one copy for `render_episode` (reported: the targets are in obs now)."""
+        if self._t is None:
+            raise RuntimeError("call reset() first: a frame shows a running episode")
+        if not (isinstance(env_index, (int, np.integer)) and 0 <= env_index < self.num_envs):
+            raise ValueError(f"env_index must be an integer in [0, {self.num_envs}), "
+                             f"got {env_index!r}")
         e, reported = env_index, self._t % self.target_report_every == 0
         return {"pos": np.concatenate([self.xy[e], self.z[e, :, None]], axis=-1),
                 "targets": self.targets[e].copy(), "radars": self.radars[e].copy(),
@@ -444,6 +483,11 @@ def _permutations(n):
 
 def min_cost_matching(cost):
     """cost [E, N, T] (T == N) -> [E, N] column for each row, minimising the total cost."""
+    cost = np.asarray(cost, dtype=np.float64)
+    if cost.ndim != 3 or cost.shape[1] != cost.shape[2]:
+        raise ValueError(f"cost must have shape [E, N, N], got {list(cost.shape)}")
+    if np.isnan(cost).any():
+        raise ValueError("cost must not hold NaN: no matching minimises it")
     E, N, _ = cost.shape
     rows = np.arange(N)
     if N <= EXACT_ASSIGNMENT_MAX_AGENTS:
@@ -468,8 +512,10 @@ def min_cost_matching(cost):
 
 
 # ---------------------------------------------------------------------- the evaluation protocol
-def rollout(env, act_fn, seed, record_frames=False):
+def rollout(env, act_fn, seed, record_frames=False, stop=None):
     """Run one episode in every copy of `env`, seeded, with act_fn(obs, info) -> actions [E, N, 3].
+    stop(), when given, is asked before every step; once it says True the rollout raises
+    KeyboardInterrupt there, outside pymunk's callbacks, which would swallow it.
 
     Returns per-episode arrays: team_return [E] (the sum over steps of the shared
     reward), return_per_agent [E, N], success [E] (every target covered at some
@@ -497,6 +543,8 @@ def rollout(env, act_fn, seed, record_frames=False):
     first_covered, flight = np.full((E, N), np.nan), np.zeros(E)  # [E, target], [E]
     frames = [env.frame()] if record_frames else []
     for t in range(1, env.max_steps + 1):
+        if stop and stop():
+            raise KeyboardInterrupt
         xy_before = env.xy
         obs, rewards, terminated, truncated, info = env.step(act_fn(obs, info))
         returns += rewards
@@ -553,15 +601,22 @@ def median_counting_never(steps):
     return median if math.isfinite(median) else None
 
 
-@functools.lru_cache(maxsize=None)
-def baselines(num_agents, episodes=100, max_steps=100, seed=EVAL_SEED, **env_kwargs):
-    """Summaries of the uniform random policy and the oracle on the fixed evaluation episodes."""
-    env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps, **env_kwargs)
-    rng = np.random.default_rng(seed)
-    random_result = rollout(env, lambda obs, info: rng.uniform(-1, 1, (episodes, num_agents, 3)),
-                            seed)
-    oracle_result = rollout(env, lambda obs, info: env.oracle_actions(), seed)
-    return {"random": summarize(random_result), "oracle": summarize(oracle_result)}
+_baselines = {}  # baselines() of each world and budget, computed once a process
+
+
+def baselines(num_agents, episodes=100, max_steps=100, seed=EVAL_SEED, stop=None, **env_kwargs):
+    """Summaries of the uniform random policy and the oracle on the fixed evaluation episodes
+    (stop: as rollout's)."""
+    key = (num_agents, episodes, max_steps, seed, tuple(sorted(env_kwargs.items())))
+    if key not in _baselines:
+        env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps,
+                         **env_kwargs)
+        rng = np.random.default_rng(seed)
+        random_result = rollout(env, lambda obs, info: rng.uniform(-1, 1, (episodes, num_agents,
+                                                                           3)), seed, stop=stop)
+        oracle_result = rollout(env, lambda obs, info: env.oracle_actions(), seed, stop=stop)
+        _baselines[key] = {"random": summarize(random_result), "oracle": summarize(oracle_result)}
+    return _baselines[key]
 
 
 def normalized_score(team_return, base):
@@ -570,24 +625,27 @@ def normalized_score(team_return, base):
     return (team_return - random_return) / (oracle_return - random_return)
 
 
-def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=False, **env_kwargs):
+def evaluate(policy_factory, num_agents, episodes, max_steps, record_frames=False, stop=None,
+             **env_kwargs):
     """What every script's eval.json holds for one UAV count, and copy 0's frames: noise-free
     episodes on EVAL_SEED (never a training seed), scored against the baselines on the same world
     (env_kwargs), and the decision time. policy_factory() gives a fresh act_fn(obs, info), so a
-    recurrent policy starts each rollout from a zero state."""
+    recurrent policy starts each rollout from a zero state. stop: as rollout's, for every rollout
+    here."""
     env = WargameEnv(num_agents=num_agents, num_envs=episodes, max_steps=max_steps, **env_kwargs)
-    result = rollout(env, policy_factory(), EVAL_SEED, record_frames=record_frames)
+    result = rollout(env, policy_factory(), EVAL_SEED, record_frames=record_frames, stop=stop)
     stats = {"num_agents": num_agents, **summarize(result)}
-    base = baselines(num_agents, episodes=episodes, max_steps=max_steps, **env_kwargs)
+    base = baselines(num_agents, episodes=episodes, max_steps=max_steps, stop=stop, **env_kwargs)
     stats["normalized_score"] = float(normalized_score(stats["team_return"], base))
     stats["baseline_team_return"] = {name: b["team_return"] for name, b in base.items()}
     stats["oracle"] = {key: base["oracle"][key]  # the same episodes, the matching's timing
                        for key in ("kth_target_steps_median", "flight_to_goal_median")}
-    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps, **env_kwargs)
+    stats["decision_ms"] = decision_ms(policy_factory(), num_agents, max_steps, stop=stop,
+                                       **env_kwargs)
     return stats, result["frames"]
 
 
-def decision_ms(act_fn, num_agents, steps, **env_kwargs):
+def decision_ms(act_fn, num_agents, steps, stop=None, **env_kwargs):
     """Mean wall time of one decision for all UAVs of one env (a batch of one), as in the paper's
     Table 1."""
     env = WargameEnv(num_agents=num_agents, num_envs=1, max_steps=steps, **env_kwargs)
@@ -599,13 +657,15 @@ def decision_ms(act_fn, num_agents, steps, **env_kwargs):
         timings.append(time.perf_counter() - start)
         return actions
 
-    rollout(env, timed, EVAL_SEED)
+    rollout(env, timed, EVAL_SEED, stop=stop)
     return 1000 * float(np.mean(timings[1:] or timings))  # the first call pays torch's warm-up
 
 
 # ---------------------------------------------------------------------- the episode picture
 def render_episode(frames, path, title=None):
-    """A top-down picture of one episode (PNG), or an animation when `path` ends in .gif.
+    """A top-down picture of one episode (PNG), or an animation when `path` ends in .gif; a path
+    without an extension gets .png. Returns the path written: written whole under a temporary
+    name, then renamed, so that an interrupted animation leaves no partial file behind.
 
     Paths are coloured by altitude; radars show the ranges at which they see a
     UAV flying lowest (solid) and highest (dashed); targets carry their goal radius.
@@ -644,7 +704,22 @@ def render_episode(frames, path, title=None):
         ax.scatter(*pos[reported, :, :2].reshape(-1, 2).T, s=60, facecolors="none", zorder=4,
                    edgecolors="tab:green", label="targets reported")
         ax.legend(loc="lower left", fontsize=8)
+    root, extension = os.path.splitext(path)
+    path = path if extension else path + ".png"
+    temporary = f"{root}.tmp{extension or '.png'}"  # matplotlib reads the format off the name
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    try:
+        _draw(fig, temporary, frames, pos, segments, heights, lines, dots)
+        os.replace(temporary, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(temporary):
+            os.remove(temporary)
+    return path
+
+
+def _draw(fig, path, frames, pos, segments, heights, lines, dots):
+    """render_episode's file: the figure as it is, or its animation step by step for a .gif."""
     if path.endswith(".gif"):
         from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -660,8 +735,6 @@ def render_episode(frames, path, title=None):
         animation.save(path, writer=PillowWriter(fps=8), dpi=60)
     else:
         fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-    return path
 
 
 # ---------------------------------------------------------------------- demo and speed
@@ -707,6 +780,9 @@ def _main():
     args = parser.parse_args()
     if not 1 <= args.episodes <= MAX_COPIES:
         _fail(f"--episodes must be in [1, {MAX_COPIES}], got {args.episodes}")
+    if os.path.isdir(args.picture):
+        _fail(f"--picture {args.picture} is a folder: give the picture's file name, e.g. "
+              f"{os.path.join(args.picture, 'env_demo.png')}")
     if args.benchmark:
         print("env steps/s (random actions, observations, rewards and info built, no rendering)")
         print(f"{'N':>3} {'num_envs':>9} {'steps/s':>10}")

@@ -227,7 +227,7 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: the training loop's bookkeeping
     sample_rng = np.random.default_rng(args.seed)
     (episodes_done, global_step, update_rounds), steps_since_update = run.done_before, 0
-    critic_loss = actor_loss = torch.tensor(float("nan"))
+    critic_loss = actor_loss = training_run.NOT_COMPUTED  # nan in progress.csv till computed
     while episodes_done < args.total_episodes:
         # TRY NOT TO MODIFY: a new episode in every copy (all copies share the horizon)
         obs, info = env.reset()
@@ -303,11 +303,11 @@ if __name__ == "__main__":
 
         # TRY NOT TO MODIFY: a row of progress.csv per episode of all copies, while the run holds
         losses = (critic_loss, actor_loss)
-        if run.should_stop(actions, losses, update_rounds):  # the episode in progress is not logged
+        if run.should_stop(actions, losses):  # the episode in progress is not logged
             break
         episodes_done += E
         run.row(episodes_done, global_step, episode, losses, update_rounds)
 
     # TRY NOT TO MODIFY: save what was learned (also after Ctrl-C), then evaluate it
-    run.save(episodes_done, global_step, update_rounds)  # ends here after Ctrl-C or a divergence
+    run.save(episodes_done, update_rounds)  # ends here after Ctrl-C or a divergence
     run.evaluate()

@@ -37,6 +37,15 @@ RUN_FIELDS = ("exp_name", "output_dir", "eval_only", "checkpoint", "init_from")
 values of these are never taken"""
 WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False, "target_report_every": 1}
 """the world a checkpoint written before these Args fields existed was trained on"""
+LIMITS = {"hidden_dim": 512, "heads": 64, "graph_taps": 16, "num_agents": env_wargame.MAX_AGENTS,
+          "max_steps": env_wargame.MAX_STEPS, "eval_max_steps": env_wargame.MAX_STEPS,
+          "threads": 4 * (os.cpu_count() or 1)}
+"""the largest value of each of these Args: at the limits every script's networks with their
+targets and Adam's moments still fit in a few GiB (tests/test_scripts.py builds them), an episode
+ends, and torch gets no more threads than a few per core (far more crashed it)"""
+NOT_COMPUTED = torch.tensor(float("nan"))
+"""a loss before this run computed it (a resumed run's actor loss until its first actor step):
+progress.csv shows nan, and the divergence check reads only the losses the run computed"""
 
 
 # ---------------------------------------------------------------------- the command line
@@ -59,13 +68,17 @@ def requirement(name, kind, value):
         return None if value in env_wargame.REWARDS else f"one of {', '.join(env_wargame.REWARDS)}"
     if kind is str:
         return None if type(value) is str else "a string"
-    if kind == tuple[int, ...]:
-        plain = type(value) is tuple and all(type(n) is int and n >= 1 for n in value)
-        return None if plain else "positive integers"
+    if kind == tuple[int, ...]:  # UAV counts
+        most = LIMITS["num_agents"]
+        plain = type(value) is tuple and all(type(n) is int and 1 <= n <= most for n in value)
+        return None if plain else f"integers in [1, {most}]"
     if kind is int and name == "seed":  # what numpy and torch both take
         return None if type(value) is int and 0 <= value < 2**32 else "an integer in [0, 2**32)"
     if kind is int and name in ("num_envs", "eval_episodes"):  # copies of the world in one space
         most = env_wargame.MAX_COPIES
+        return None if type(value) is int and 1 <= value <= most else f"an integer in [1, {most}]"
+    if kind is int and name in LIMITS:
+        most = LIMITS[name]
         return None if type(value) is int and 1 <= value <= most else f"an integer in [1, {most}]"
     if kind is int:
         return None if type(value) is int and value >= 1 else "a positive integer"
@@ -147,7 +160,9 @@ def load_checkpoint(path, variant, modules=None):
     """A model.pt of this variant's script: its args, and the state dicts loaded into `modules`
     (networks, optimizers) when given. Anything else ends the script with one sentence."""
     if not os.path.isfile(path):
-        refuse(variant, f"checkpoint {path} does not exist")
+        left = " (only the .tmp that a save killed midway leaves, which holds no model)" * (
+            os.path.isfile(path + ".tmp"))
+        refuse(variant, f"checkpoint {path} does not exist{left}")
     try:
         saved = torch.load(path, map_location="cpu", weights_only=True)  # no code in it runs
     except Exception as error:  # a truncated, foreign or code-carrying file: say so in one line
@@ -156,7 +171,9 @@ def load_checkpoint(path, variant, modules=None):
     if not (isinstance(saved, dict) and isinstance(saved.get("args"), dict)
             and "num_agents" in saved["args"] and "variant" in saved
             and isinstance(done, (list, tuple)) and len(done) == 3
-            and all(type(n) is int and n >= 0 for n in done)):
+            and all(type(n) is int and n >= 0 for n in done)
+            and isinstance(saved["variant"], str)
+            and isinstance(saved["args"].get("init_from", ""), str)):  # eval.json repeats it
         refuse(variant, f"{path} is not a checkpoint written by these scripts")
     saved["args"] = WORLD_BEFORE_ITS_OPTIONS | saved["args"]  # an older checkpoint: its world
     if saved["variant"] != variant:
@@ -167,9 +184,26 @@ def load_checkpoint(path, variant, modules=None):
             refuse(variant, f"{path} holds non-finite values in its {name}: a diverged run's")
         try:
             module.load_state_dict(saved[name])
+            fits = not isinstance(module, torch.optim.Optimizer) or moments_fit(module)
         except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError):
+            fits = False
+        if not fits:
             refuse(variant, f"the {name} in {path} does not fit what these arguments build")
     return saved
+
+
+def moments_fit(optimizer):
+    """Whether every state tensor of a loaded optimizer (Adam's moments) has its parameter's shape
+    and its step is a count: torch loads any shapes, and the first step would fail on them."""
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            for key, value in optimizer.state.get(param, {}).items():
+                if key == "step":
+                    if torch.as_tensor(value).numel() != 1:
+                        return False
+                elif not isinstance(value, torch.Tensor) or value.shape != param.shape:
+                    return False
+    return True
 
 
 def tensors(value):
@@ -187,7 +221,9 @@ def tensors(value):
 # ---------------------------------------------------------------------- files
 def write_atomically(path, write):
     """write(tmp_path), then a rename onto `path`: a crash leaves the old file or the new one,
-    never half of one. A .tmp left by a killed write is overwritten by the next."""
+    never half of one. A .tmp that a SIGKILL leaves mid-write is overwritten by the next write of
+    that path; a run's folder is new, so its model.pt.tmp stays, and loading reads only model.pt
+    (a missing one is said with the .tmp named)."""
     tmp = path + ".tmp"
     try:
         write(tmp)
@@ -331,6 +367,7 @@ class TrainingRun:
         self.writer.writerows([row[column] for column in header] for row in rows)
         self.start = time.time()
         self.wall_before = float(rows[-1]["wall_time"]) if rows else 0.0
+        self.logged_steps = self.done_before[1]  # env steps of the episodes progress.csv counts
         self.bar = tqdm(total=self.args.total_episodes, initial=self.done_before[0], unit="ep",
                         desc=self.variant, dynamic_ncols=True)
 
@@ -339,11 +376,11 @@ class TrainingRun:
 
         self.handlers = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
 
-    def should_stop(self, actions, losses=(), update_rounds=0):
-        """Whether training stops here: Ctrl-C or SIGTERM came, or an action, or a loss of an
-        update round of this run, is not finite (then it diverged)."""
-        computed = update_rounds > self.done_before[2]  # before its first round: the NaN it starts
-        if not np.isfinite(actions).all() or (computed and not torch.isfinite(sum(losses))):
+    def should_stop(self, actions, losses=()):
+        """Whether training stops here: Ctrl-C or SIGTERM came, or an action, or a loss that this
+        run computed (not NOT_COMPUTED), is not finite (then it diverged)."""
+        computed = [loss for loss in losses if loss is not NOT_COMPUTED]
+        if not np.isfinite(actions).all() or not all(torch.isfinite(x) for x in computed):
             self.diverged = True
         return self.diverged or bool(self.stop_signals)
 
@@ -359,13 +396,17 @@ class TrainingRun:
                               *[f"{loss.item():.6f}" for loss in losses], sps,
                               f"{self.wall_before + wall:.2f}"])
         self.file.flush()
+        self.logged_steps = global_step
         self.bar.update(episodes - self.bar.n)
         self.bar.set_postfix(team_return=f"{team_return:.1f}",
                              success=f"{tally.success.mean():.2f}", sps=sps, updates=update_rounds)
 
-    def save(self, episodes, global_step, update_rounds):
+    def save(self, episodes, update_rounds):
         """model.pt and the learning curve, then the signals get their usual meaning back; after
-        Ctrl-C or SIGTERM the script ends here (exit 130), after a divergence with one sentence."""
+        Ctrl-C or SIGTERM the script ends here (exit 130), after a divergence with one sentence.
+        The env steps saved are those of the logged episodes: a resumed run goes on from them, as
+        the steps of an episode a stop cut short are not in progress.csv."""
+        global_step = self.logged_steps
         self.bar.close()
         self.file.close()
         model_path = os.path.join(self.run_dir, "model.pt")
@@ -391,16 +432,24 @@ class TrainingRun:
             sys.exit(130)
 
     def evaluate(self):
-        """The final evaluation (noise-free, env_wargame.evaluate) into eval.json; Ctrl-C during
-        it ends the script with one sentence, the model already saved."""
+        """The final evaluation (noise-free, env_wargame.evaluate) into eval.json. Ctrl-C and
+        SIGTERM are only noted here too, and the rollouts stop at their next step: the script ends
+        with one sentence (exit 130), the model already saved, no eval.json written."""
         self.run_dir = self.run_dir or make_run_folder(self.args, self.variant)
+        signals = []
+        handlers = {s: signal.signal(s, lambda signum, frame: signals.append(signum))
+                    for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             return evaluate(self.run_dir, self.policy_factory, self.args, self.variant,
-                            self.trained_from)
+                            self.trained_from, stop=lambda: bool(signals))
         except KeyboardInterrupt:
-            print(f"{self.variant}.py: evaluation interrupted: no eval.json written in "
+            name = signal.Signals(signals[0]).name if signals else "SIGINT"
+            print(f"{self.variant}.py: evaluation stopped by {name}: no eval.json written in "
                   f"{self.run_dir}", file=sys.stderr)
             sys.exit(130)
+        finally:
+            for stop, handler in handlers.items():
+                signal.signal(stop, handler)
 
 
 def earlier_rows(checkpoint, episodes):
@@ -453,22 +502,26 @@ def plot_progress(csv_path, png_path):
     plt.close(fig)
 
 
-def evaluate(run_dir, policy_factory, args, variant, trained_from=""):
+def evaluate(run_dir, policy_factory, args, variant, trained_from="", stop=None):
     """A script's evaluation (env_wargame.evaluate) at args.num_agents and at each of
     args.eval_num_agents: eval.json, a printed line each, the first episode's trajectory.png
     (trajectory_N6.png for 6 UAVs, ...) and, with args.capture_gif, trajectory.gif at the
-    training N. trained_from: the checkpoint the model trained on from, a chain to trace."""
+    training N. trained_from: the checkpoint the model trained on from, a chain to trace. stop():
+    True once the evaluation is to end, which it then does by KeyboardInterrupt at the next step
+    or picture."""
     results = {}
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,
-                                                  reward=args.reward,
+                                                  stop=stop, reward=args.reward,
                                                   share_covered=args.share_covered,
                                                   target_report_every=args.target_report_every)
         name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
         pictures = [name + ".png"] + [name + ".gif"] * (args.capture_gif and n == args.num_agents)
         for path in pictures:
             env_wargame.render_episode(frames, path, title=f"{variant}, N = {n}, episode 0")
+            if stop and stop():
+                raise KeyboardInterrupt
         print(describe(results[n]))
     evaluation = results.pop(args.num_agents)
     evaluation["by_num_agents"] = {str(n): r for n, r in results.items()}

@@ -7,6 +7,7 @@ import dataclasses
 import functools
 import glob
 import json
+import math
 import os
 import runpy
 import sys
@@ -75,6 +76,13 @@ def run_folder(args, variant, num_agents, seed):
 EVAL_FIELDS = {"num_agents", "team_return", "normalized_score", "success_rate",
                "steps_to_goal_mean", "by_num_agents"}
 """what the table and the claims read of a finished run's eval.json"""
+NUMBERS = {"team_return", "normalized_score", "success_rate"}
+MAYBE_NUMBERS = {"steps_to_goal_mean", "decision_ms", "coverage_at_end", "target_gap_at_end",
+                 "speed_at_end"}
+"""the fields of an evaluation that the tables compute with: finite numbers, and those that may
+be missing or null (steps_to_goal_mean: no episode reached the goal)"""
+PROGRESS_NUMBERS = ("episode", "team_return", "wall_time")
+"""the progress.csv columns the curves and the tables compute with (sps too, where it is)"""
 _said = set()  # run folders that could not be read, said once each
 
 
@@ -106,9 +114,44 @@ def unreadable(run_dir):
         return f"cannot read its files ({error.__class__.__name__})"
     if not isinstance(evaluation, dict) or not EVAL_FIELDS <= evaluation.keys():
         return "its eval.json lacks a field of " + ", ".join(sorted(EVAL_FIELDS))
-    if not rows or not {"episode", "team_return", "wall_time"} <= rows[0].keys():
+    by_n = evaluation["by_num_agents"]
+    if not isinstance(by_n, dict) or not all(isinstance(e, dict) for e in by_n.values()):
+        return "its eval.json has a by_num_agents that is not evaluations by UAV count"
+    for where, each in [("", evaluation), *((f" at N = {n}", e) for n, e in by_n.items())]:
+        problem = not_numbers(each)
+        if problem:
+            return f"its eval.json{where} has {problem}"
+    if not rows or not set(PROGRESS_NUMBERS) <= rows[0].keys():
         return "its progress.csv has no rows"
+    for row in rows:
+        for column in (*PROGRESS_NUMBERS, "sps"):
+            if (column in row or column != "sps") and not finite_number(row[column]):
+                return f"its progress.csv has {row[column]!r} for {column}, not a number"
     return None
+
+
+def finite_number(text):
+    """Whether a progress.csv cell reads as a finite number."""
+    try:
+        return math.isfinite(float(text))
+    except (TypeError, ValueError):
+        return False
+
+
+def not_numbers(evaluation):
+    """The first field of an evaluation that the tables compute with and that is not a finite
+    number where one must be, said as `VALUE for NAME, not a number`, or None."""
+    def number(value):
+        return type(value) in (int, float) and math.isfinite(value)
+
+    returns = evaluation.get("return_per_agent", [])
+    fields = [(name, evaluation.get(name)) for name in sorted(NUMBERS)]
+    fields += [(name, evaluation[name]) for name in sorted(MAYBE_NUMBERS)
+               if evaluation.get(name) is not None]
+    fields += [("return_per_agent", r) for r in (returns if isinstance(returns, list)
+                                                 else [returns])]
+    return next((f"{value!r} for {name}, not a number" for name, value in fields
+                 if not number(value)), None)
 
 
 def model_of(folder):

@@ -2,6 +2,7 @@
 the rest, and the report with the paper's claims checked."""
 
 import contextlib
+import csv
 import io
 import json
 import os
@@ -202,6 +203,11 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file is a file, not a folder for the runs"),
     ("--results {tmp}", "--results {tmp} is a folder: give the report's file name"),
     ("--results {tmp}/a-file/RESULTS.md", "--results {tmp}/a-file/RESULTS.md cannot be written"),
+    ("--print-commands --seeds 1 1", "--seeds names 1 more than once"),
+    ("--num-agents 3 6 3", "--num-agents names 3 more than once"),
+    ("--variants MADDPG MADDPG", "--variants names MADDPG more than once"),
+    ("--report-only --results {tmp}/R.md", "which does not exist and the records beside --results "
+     "{tmp}/R.md hold no run of this plan"),
 ])
 def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
     (tmp_path / "a-file").write_text("not a folder")
@@ -518,6 +524,72 @@ def test_a_run_folder_that_cannot_be_read_counts_as_not_finished(damage, message
     err = capsys.readouterr().err
     assert f"{run_dir}: {message}" in err and "it counts as not finished and runs again" in err
     assert err.count(run_dir) == 1  # said once
+
+
+def set_first(rows_or_eval, path, value):
+    """Set the field at `path` (keys and indices) of a parsed eval.json or progress rows."""
+    *parents, last = path
+    for key in parents:
+        rows_or_eval = rows_or_eval[key]
+    rows_or_eval[last] = value
+
+
+@pytest.mark.parametrize("path, value, message", [
+    (("normalized_score",), "abc",
+     "its eval.json has 'abc' for normalized_score, not a number"),
+    (("normalized_score",), None, "None for normalized_score, not a number"),
+    (("steps_to_goal_mean",), "fast", "'fast' for steps_to_goal_mean"),
+    (("return_per_agent", 1), "x", "'x' for return_per_agent, not a number"),
+    (("by_num_agents", "6"), {"success_rate": "high", "normalized_score": 0.5, "team_return": 1},
+     "its eval.json at N = 6 has 'high' for success_rate, not a number"),
+    (("progress", 0, "team_return"), "abc", "its progress.csv has 'abc' for team_return"),
+])
+def test_a_run_folder_of_the_wrong_types_is_said_once_and_counts_as_not_finished(
+        path, value, message, quick, tmp_path, capsys):
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    run_dir = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    if path[0] == "progress":
+        progress = tables.read_progress(run_dir)
+        set_first(progress, path[1:], value)
+        with open(os.path.join(run_dir, "progress.csv"), "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(progress[0]))
+            writer.writeheader()
+            writer.writerows(progress)
+    else:
+        evaluation = sweep.read_json(os.path.join(run_dir, "eval.json"))
+        set_first(evaluation, path, value)
+        with open(os.path.join(run_dir, "eval.json"), "w") as f:
+            json.dump(evaluation, f)
+    argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", *ROWS,
+            "--report-only"]
+    with contextlib.redirect_stdout(io.StringIO()) as stdout:
+        assert benchmark.main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"{run_dir}: its " in err and message in err and "counts as not finished" in err, err
+    assert err.count(run_dir) == 1 and "Traceback" not in err
+    assert "| MADDPG | - |" in stdout.getvalue()  # the row has no finished run
+
+
+def test_a_record_of_the_wrong_types_is_restored_said_and_not_reported(quick, tmp_path, capsys):
+    """A NaN that a record stored as null, and a progress row of words: the run counts as not
+    finished, the other row is reported."""
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    with open(out / "results" / sweep.RECORDS) as f:
+        records = json.load(f)
+    records["maddpg__n3__s1"]["eval"]["normalized_score"] = None
+    records["gt_on_critic_and_actor__n3__s1"]["progress"][0][0] = "abc"
+    with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
+        json.dump(records, f)
+    argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path / "out"), "--variants", *ROWS,
+            "--report-only", "--results", str(tmp_path / "RESULTS.md")]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "None for normalized_score, not a number" in err, err
+    assert "its progress.csv has 'abc' for episode, not a number" in err, err
+    assert "Traceback" not in err
 
 
 def test_a_curve_flattens_where_it_has_made_95_percent_of_its_rise():

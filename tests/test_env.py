@@ -1,6 +1,7 @@
 """The shared world: shapes, determinism, physics rules, reward, baselines, pictures."""
 
 import itertools
+import os
 
 import numpy as np
 import pytest
@@ -128,18 +129,48 @@ def test_bad_actions_raise_a_clear_error(bad, message):
 
 @pytest.mark.parametrize(
     "kwargs, message",
-    [({"num_agents": 0}, "num_agents must be a positive integer"),
-     ({"num_envs": -1}, "num_envs must be a positive integer"),
-     ({"max_steps": 2.5}, "max_steps must be a positive integer"),
-     ({"num_radars": -1}, "num_radars must be a non-negative integer"),
+    [({"num_agents": 0}, r"num_agents must be an integer in \[1, 64\], got 0"),
+     ({"num_agents": 10**9}, r"num_agents must be an integer in \[1, 64\]"),
+     ({"num_envs": -1}, r"num_envs must be an integer in \[1, 4096\]"),
+     ({"max_steps": 2.5}, r"max_steps must be an integer in \[1, 10000\]"),
+     ({"max_steps": 10**12}, r"max_steps must be an integer in \[1, 10000\]"),
+     ({"num_radars": -1}, r"num_radars must be an integer in \[0, 64\]"),
+     ({"num_radars": True}, r"num_radars must be an integer in \[0, 64\], got True"),
      ({"comm_neighbours": 0}, "comm_neighbours must be a positive integer"),
      ({"target_report_every": 0}, "target_report_every must be a positive integer"),
      ({"z_min": 1.0, "z_max": 0.5}, "z_min must be below z_max"),
-     ({"num_envs": env_wargame.MAX_COPIES + 1}, "num_envs must be at most 4096")],
+     ({"num_envs": env_wargame.MAX_COPIES + 1}, r"num_envs must be an integer in \[1, 4096\]"),
+     ({"uav_radius": 0}, "uav_radius must be positive, got 0"),
+     ({"max_speed": float("inf")}, "max_speed must be a finite number, got inf"),
+     ({"dt": float("nan")}, "dt must be a finite number, got nan"),
+     ({"arena_size": 0}, "arena_size must be positive, got 0"),
+     ({"damping": 1.5}, r"damping must be in \[0, 1\]"),
+     ({"detect_penalty": -1}, "detect_penalty must be non-negative"),
+     ({"beta": -2.0}, "beta must be non-negative"),
+     ({"comm_range": "far"}, "comm_range must be a finite number, got 'far'"),
+     ({"share_covered": 1}, "share_covered must be True or False, got 1"),
+     ({"substeps": 0}, r"substeps must be an integer in \[1, 1000\]")],
 )
 def test_bad_construction_raises_a_clear_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
         WargameEnv(**kwargs)
+
+
+@pytest.mark.parametrize("call", ["oracle_actions", "frame"])
+def test_the_oracle_and_a_frame_before_reset_say_so(call):
+    with pytest.raises(RuntimeError, match=r"call reset\(\) first"):
+        getattr(WargameEnv(), call)()
+
+
+def test_complex_actions_and_nan_costs_are_refused():
+    env = WargameEnv(seed=0)
+    env.reset()
+    with pytest.raises(TypeError, match="actions must be real numbers"):
+        env.step(np.ones((1, 3, 3)) * 1j)
+    with pytest.raises(ValueError, match="cost must not hold NaN"):
+        env_wargame.min_cost_matching(np.full((1, 3, 3), np.nan))
+    with pytest.raises(ValueError, match=r"cost must have shape \[E, N, N\]"):
+        env_wargame.min_cost_matching(np.zeros((1, 3, 2)))
 
 
 def test_step_before_reset_and_bad_placement_raise():
@@ -457,7 +488,9 @@ def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, mo
 
 @pytest.mark.parametrize("flags, message", [
     (["--episodes", "0"], "--episodes must be in [1, 4096], got 0"),
-    (["--episodes", "2", "--picture", "{tmp}/a-file/demo.png"], "cannot write the picture")])
+    (["--episodes", "2", "--picture", "{tmp}/a-file/demo.png"], "cannot write the picture"),
+    (["--episodes", "2", "--picture", "{tmp}"], "--picture {tmp} is a folder: give the picture's "
+     "file name, e.g. {tmp}/env_demo.png")])
 def test_the_demo_refuses_bad_input_in_one_sentence(flags, message, tmp_path, capsys, monkeypatch):
     (tmp_path / "a-file").write_text("not a folder")
     argv = ["env_wargame.py", *[f.replace("{tmp}", str(tmp_path)) for f in flags]]
@@ -465,7 +498,44 @@ def test_the_demo_refuses_bad_input_in_one_sentence(flags, message, tmp_path, ca
     with pytest.raises(SystemExit) as stop:
         env_wargame._main()
     err = capsys.readouterr().err
+    message = message.replace("{tmp}", str(tmp_path))
     assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == ["a-file"]
+
+
+def test_a_picture_path_without_an_extension_is_written_as_the_png_it_says(tmp_path):
+    env = WargameEnv(max_steps=3)
+    frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0,
+                                 record_frames=True)["frames"]
+    assert env_wargame.render_episode(frames, str(tmp_path / "out")) == str(tmp_path / "out.png")
+    assert os.listdir(tmp_path) == ["out.png"]
+
+
+def test_an_interrupted_animation_leaves_no_file(tmp_path, monkeypatch):
+    import matplotlib.animation
+
+    def interrupted(self, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(matplotlib.animation.PillowWriter, "finish", interrupted)
+    env = WargameEnv(max_steps=3)
+    frames = env_wargame.rollout(env, lambda obs, info: env.oracle_actions(), seed=0,
+                                 record_frames=True)["frames"]
+    with pytest.raises(KeyboardInterrupt):
+        env_wargame.render_episode(frames, str(tmp_path / "episode.gif"))
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_rollout_asked_to_stop_ends_at_its_next_step():
+    env, steps = WargameEnv(max_steps=50), []
+
+    def act(obs, info):
+        steps.append(obs)
+        return env.oracle_actions()
+
+    with pytest.raises(KeyboardInterrupt):
+        env_wargame.rollout(env, act, seed=0, stop=lambda: len(steps) == 4)
+    assert len(steps) == 4
 
 
 # The reward's rules, held for both forms: Eq. (10) as printed and the coverage reward.

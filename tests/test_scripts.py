@@ -5,6 +5,7 @@ import ast
 import contextlib
 import csv
 import dataclasses
+import io
 import json
 import math
 import os
@@ -18,6 +19,7 @@ import time
 
 import cffi
 import numpy as np
+import PIL.Image
 import pytest
 import torch
 
@@ -202,7 +204,8 @@ def checkpoint_with(tmp_path, **changes):
     """A checkpoint of maddpg.py that is well formed but for `changes` (None removes a key)."""
     state = {"variant": "maddpg", "args": {"num_agents": 3}, "trained_for": (0, 0, 0)}
     for key, value in changes.items():
-        target = state["args"] if key in ("num_agents", "seed", "hidden_dim") else state
+        in_args = key in ("num_agents", "seed", "hidden_dim", "max_steps")
+        target = state["args"] if in_args else state
         target.pop(key) if value is None else target.update({key: value})
     torch.save(state, tmp_path / "given.pt")
     return str(tmp_path / "given.pt")
@@ -210,7 +213,7 @@ def checkpoint_with(tmp_path, **changes):
 
 BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence says)
     ("--total-episodes 0", "--total-episodes must be a positive integer, got 0"),
-    ("--num-agents -2", "--num-agents must be a positive integer"),
+    ("--num-agents -2", "--num-agents must be an integer in [1, 64], got -2"),
     ("--batch-size 4096 --buffer-size 1000", "must be in that order"),
     ("--learning-starts 10 --batch-size 64", "must be in that order"),
     ("--learning-starts 5000 --buffer-size 4000", "must be in that order"),
@@ -232,9 +235,9 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--buffer-size 1000000000000", "--buffer-size 1000000000000 needs 1,523,643.7 GiB of memory"),
     ("--output-dir {tmp}/a-file", "--output-dir {tmp}/a-file cannot hold a run folder"),
     ("--output-dir {tmp}/a-file/runs", "--output-dir {tmp}/a-file/runs cannot hold a run folder"),
-    ("--init-from {given:num_agents=3.0}", "--num-agents must be a positive integer, got 3.0 (the "
-     "value in"),
-    ("--init-from {given:num_agents='3'}", "--num-agents must be a positive integer, got '3'"),
+    ("--init-from {given:num_agents=3.0}", "--num-agents must be an integer in [1, 64], got 3.0 "
+     "(the value in"),
+    ("--init-from {given:num_agents='3'}", "--num-agents must be an integer in [1, 64], got '3'"),
     ("--eval-only --checkpoint {given:seed=-4}", "--seed must be an integer in [0, 2**32), got -4"),
     ("--init-from {given:trained_for=None}", "is not a checkpoint written by these scripts"),
     ("--init-from {given:trained_for=(1, 2)}", "is not a checkpoint written by these scripts"),
@@ -246,6 +249,15 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--exp-name " + "x" * 300, "--exp-name must be a plain folder name (at most 200"),
     ("--num-envs 1000000", "--num-envs must be an integer in [1, 4096], got 1000000"),
     ("--eval-episodes 5000", "--eval-episodes must be an integer in [1, 4096], got 5000"),
+    ("--hidden-dim 1000000", "--hidden-dim must be an integer in [1, 512], got 1000000"),
+    ("--threads 100000", "--threads must be an integer in [1, "),
+    ("--num-agents 1000000000", "--num-agents must be an integer in [1, 64], got 1000000000"),
+    ("--eval-max-steps 1000000000000", "--eval-max-steps must be an integer in [1, 10000]"),
+    ("--max-steps 1000000000000", "--max-steps must be an integer in [1, 10000]"),
+    ("--eval-only --checkpoint {given:max_steps=10**12}", "--max-steps must be an integer in [1, "
+     "10000], got 1000000000000 (the value in"),
+    ("--eval-only --checkpoint {tmp}/gone/model.pt", "does not exist (only the .tmp that a save "
+     "killed midway leaves, which holds no model)"),
 ]
 
 
@@ -254,6 +266,8 @@ def test_bad_input_ends_in_one_sentence_and_writes_nothing(flags, message, tmp_p
     """The command line and the run folder are shared blocks (tests/test_variants.py): maddpg.py
     stands for all four. Every refusal comes before a run folder is made."""
     (tmp_path / "a-file").write_text("not a folder")
+    (tmp_path / "gone").mkdir()
+    (tmp_path / "gone" / "model.pt.tmp").write_bytes(b"")  # what a SIGKILL in the save leaves
     out = tmp_path / "out"
 
     def given(match):
@@ -401,19 +415,33 @@ def broken(state, case):
         state["actor_optimizer"]["param_groups"] = groups + groups
     elif case == "a string for a network":
         state["actor"] = "x"
+    elif case == "Adam's moments of another shape":
+        moments = next(iter(state["actor_optimizer"]["state"].values()))
+        moments["exp_avg"] = torch.zeros(7)
+    elif case == "parameter ids reversed":
+        group = state["critic_optimizer"]["param_groups"][0]
+        group["params"] = group["params"][::-1]
+    elif case in ("init_from a tensor", "init_from bytes"):
+        state["args"]["init_from"] = torch.zeros(2) if case.endswith("tensor") else b"model.pt"
     else:  # NaN weights, as a diverged run of an older version could save them
         state["actor"] = {k: torch.full_like(v, float("nan")) for k, v in state["actor"].items()}
     return state
 
 
-@pytest.mark.parametrize("case", ["optimizer groups", "a string for a network", "NaN weights"])
+@pytest.mark.parametrize("case", ["optimizer groups", "a string for a network", "NaN weights",
+                                  "Adam's moments of another shape", "parameter ids reversed",
+                                  "init_from a tensor", "init_from bytes"])
 @pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
-def test_a_broken_checkpoint_is_refused_in_one_sentence(case, load, trained_run, tmp_path,
-                                                        capsys):
-    state = torch.load(os.path.join(trained_run("maddpg"), "model.pt"), weights_only=True)
+def test_a_broken_checkpoint_is_refused_in_one_sentence(case, load, algorithm, trained_run,
+                                                        tmp_path, capsys):
+    """Before any run folder is made, also where torch would load it and the first step (or the
+    eval.json) fail: every script, as each builds its own optimizers."""
+    state = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
+    capsys.readouterr()  # the trained run's bar
     torch.save(broken(state, case), tmp_path / "broken.pt")
-    flags = [*load, str(tmp_path / "broken.pt"), "--output-dir", str(tmp_path / "out")]
-    assert run_in_process("maddpg", *flags) == 2
+    flags = [*load, str(tmp_path / "broken.pt"), "--output-dir", str(tmp_path / "out"),
+             "--policy-delay", "1"]
+    assert run_in_process(algorithm, *flags) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert str(tmp_path / "broken.pt") in err and not (tmp_path / "out").exists()
@@ -586,7 +614,15 @@ def test_a_signal_is_honoured_within_a_step(tmp_path, monkeypatch):
     run_dir = only_run_dir(tmp_path)
     assert len(steps) == 30 and len(read_progress(run_dir)) == 1
     saved = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
-    assert tuple(saved["trained_for"][:2]) == (16, 30 * 16)
+    assert tuple(saved["trained_for"][:2]) == (16, 25 * 16)  # the logged episodes' steps only
+    monkeypatch.setattr(WargameEnv, "step", step)
+    flags = ["--init-from", os.path.join(run_dir, "model.pt"), "--total-episodes", "48",
+             "--output-dir", str(tmp_path / "resumed")]
+    with contextlib.redirect_stdout(io.StringIO()) as stdout:
+        assert run_in_process("maddpg", *flags) == 0
+    rows = read_progress(only_run_dir(tmp_path / "resumed"))
+    assert [int(r["global_step"]) for r in rows] == [25 * int(r["episode"]) for r in rows]
+    assert "48 episodes, 1200 env steps" in stdout.getvalue()
 
 
 def test_a_second_signal_while_saving_loses_nothing(tmp_path, monkeypatch):
@@ -621,3 +657,103 @@ def test_a_second_signal_while_saving_loses_nothing(tmp_path, monkeypatch):
     run_dir = only_run_dir(tmp_path)
     assert {"model.pt", "learning_curve.png", "progress.csv"} <= set(os.listdir(run_dir))
     assert torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)["trained_for"][0] == 32
+
+
+def test_resume_at_every_round_count_modulo_the_policy_delay(algorithm, tmp_path):
+    """The README's recovery, at the scripts' default --policy-delay: a run resumed from each of
+    `policy_delay` consecutive round counts goes on. One update round per batch of episodes, so
+    that a resumed run whose first round steps no actor still ends its episode: the divergence
+    check reads only the losses that this run computed."""
+    delay = dataclasses.fields(runpy.run_path(str(ROOT / f"{algorithm}.py"),
+                                              run_name="definitions")["Args"])
+    delay = next(f.default for f in delay if f.name == "policy_delay")
+    assert delay >= 2  # what makes a round count matter
+    one_round_a_batch = [*TINY, "--update-every", "400"]  # 16 copies x 25 steps
+    flags = [*one_round_a_batch, "--total-episodes", "48", "--output-dir", str(tmp_path / "0")]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert run_in_process(algorithm, *flags) == 0
+        checkpoint, rounds = os.path.join(only_run_dir(tmp_path / "0"), "model.pt"), []
+        for k in range(1, delay + 1):  # each resume adds one round
+            saved = torch.load(checkpoint, weights_only=True)["trained_for"]
+            rounds.append(saved[2])
+            flags = ["--init-from", checkpoint, "--total-episodes", str(saved[0] + 32),
+                     "--output-dir", str(tmp_path / str(k))]
+            assert run_in_process(algorithm, *flags) == 0, f"resumed from round {saved[2]}"
+            checkpoint = os.path.join(only_run_dir(tmp_path / str(k)), "model.pt")
+    assert sorted(r % delay for r in rounds) == list(range(delay))
+    episodes, steps, last = torch.load(checkpoint, weights_only=True)["trained_for"]
+    assert last == rounds[-1] + 1 and steps == 25 * episodes
+
+
+def test_a_signal_during_evaluation_ends_it_with_one_sentence(tmp_path, trained_run, monkeypatch,
+                                                             capsys):
+    """Ctrl-C (and SIGTERM) during --eval-only: noted like training's, also when it lands inside a
+    pymunk callback, which would swallow a KeyboardInterrupt: the rollout stops at its next step,
+    no eval.json is written, and the handlers are given back."""
+    ffi, step, steps = cffi.FFI(), WargameEnv.step, []
+
+    def step_with_a_signal_inside_a_callback(self, actions):
+        steps.append(self)
+        if len(steps) == 3:
+            handle = ffi.gc(ffi.new("char[1]"), lambda _: signal.raise_signal(signal.SIGINT))
+            del handle
+        return step(self, actions)
+
+    monkeypatch.setattr(WargameEnv, "step", step_with_a_signal_inside_a_callback)
+    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
+    capsys.readouterr()
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        code = run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--output-dir",
+                              str(tmp_path))
+    finally:
+        given_back = signal.signal(signal.SIGINT, handler)
+    assert code == 130 and given_back is signal.default_int_handler
+    assert len(steps) == 3  # stopped at the next step
+    err = capsys.readouterr().err
+    assert "evaluation stopped by SIGINT: no eval.json written in" in err, err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    assert not os.path.exists(os.path.join(only_run_dir(tmp_path), "eval.json"))
+
+
+def test_sigterm_while_the_gif_is_drawn_leaves_no_partial_gif(tmp_path, trained_run, monkeypatch,
+                                                             capsys):
+    import matplotlib.animation
+
+    grab, frames = matplotlib.animation.PillowWriter.grab_frame, []
+
+    def grab_with_a_signal(self, **kwargs):
+        frames.append(self)
+        if len(frames) == 5:
+            signal.raise_signal(signal.SIGTERM)
+        return grab(self, **kwargs)
+
+    monkeypatch.setattr(matplotlib.animation.PillowWriter, "grab_frame", grab_with_a_signal)
+    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
+    capsys.readouterr()
+    assert run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--capture-gif",
+                          "--output-dir", str(tmp_path)) == 130
+    assert "evaluation stopped by SIGTERM" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    run_dir = only_run_dir(tmp_path)
+    left = os.listdir(run_dir)
+    assert "eval.json" not in left and not [name for name in left if ".tmp" in name]
+    with PIL.Image.open(os.path.join(run_dir, "trajectory.gif")) as gif:  # drawn whole, then ended
+        assert gif.n_frames == len(frames) == 21  # TINY's 20 evaluation steps and the start
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_network_fits_at_the_limits_of_its_args(algorithm):
+    """training_run.LIMITS promises that at the largest N and width a script accepts, its actor and
+    critic with their targets, gradients and Adam's two moments fit in 6 GiB: counted on torch's
+    meta device, which allocates nothing."""
+    found = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")
+    n, width, obs_dim = training_run.LIMITS["num_agents"], training_run.LIMITS["hidden_dim"], 33
+    sizes = {"maddpg": (n, obs_dim, 3, width), "rmaddpg": (n, obs_dim, 3, width),
+             "graph_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"]),
+             "graph_transformer_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"],
+                                          training_run.LIMITS["heads"])}[algorithm]
+    with torch.device("meta"):
+        networks = [found["Actor"](*sizes), found["Critic"](*sizes)]
+    parameters = sum(p.numel() for net in networks for p in net.parameters())
+    assert parameters > 0 and 5 * 4 * parameters < 6 * 2**30
