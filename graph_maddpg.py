@@ -63,7 +63,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 60_000
-    """training episodes (the paper: 25,000): the curve flattens by 38-50k (seeds 1-3): 10 min"""
+    """training episodes of all env copies (the paper: 25,000): where the curve has flattened"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
     batch_size: int = 1024
@@ -75,7 +75,7 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01, with which seed 2 fell below random on 3 UAVs)"""
+    """critic learning rate (the paper: 0.01, with which a seed fell below random on 3 UAVs)"""
     hidden_dim: int = 16
     """channels of the two graph-filter layers of actor and critic (16: the paper's Graph row)"""
     graph_taps: int = 3
@@ -85,9 +85,11 @@ class Args:
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
-    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): a round 30% cheaper"""
+    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): fewer, better-aimed
+    actor steps, each following a critic that moved more, and cheaper rounds"""
     update_every: int = 100
-    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
+    """env steps between update rounds (MADDPG: 100): each steps the critics, every policy_delay-th
+    the actors and the targets too"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
@@ -100,7 +102,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class GraphFilter(nn.Module):
-    """Y = sum_{k<K} S^k X H_k (Gama et al.): [..., N, in] -> [..., N, out], the same for all."""
+    """The paper's graph convolution y = sum_k h_k S^k x (after Gama et al.), a weight matrix H_k
+    per tap: Y = sum_{k<K} S^k X H_k, X [..., N, in] a row per UAV, S [..., N, N] the comm graph
+    (degree-normalised) -> [..., N, out], one set of weights for every UAV."""
 
     def __init__(self, in_dim, out_dim, taps):
         super().__init__()
@@ -151,13 +155,13 @@ class Critic(nn.Module):
         return self.head(self.graph_features(obs, actions)).squeeze(-1)
 
     def q_own_action(self, obs, stored_actions, new_actions):
-        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
-        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
-        N, act_dim] is a graph of its own, read at node i."""
+        """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
+        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
+        (a test holds the two equal, values and gradients), each row a graph read at node i."""
         n = obs.shape[1]
         own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
+        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
+                            stored_actions.unsqueeze(1))
         features = self.graph_features(obs.unsqueeze(1).expand(-1, n, -1, -1), joint)
         return self.head(features).squeeze(-1).diagonal(dim1=1, dim2=2)  # Q_i at node i of row i
 
@@ -262,6 +266,14 @@ if __name__ == "__main__":
             obs, info = next_obs, next_info
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view, S the comm graph:
+            #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'(o'_j, S')}            Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
+            #   D = grad_{theta_i} mu(a_i | o_i, S) * grad_{a_i} Q_i(x, a_1..a_N)            Eq. (8)
+            #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu(o_i, S)}]                Eq. (9)
+            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
+            # One network serves every i (theta_i = theta), so the losses average over the UAVs
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every:

@@ -2,6 +2,9 @@
 
 Graph MADDPG whose actor and critic are graph transformers (multi-head attention with edge features,
 Eq. 1-3, after Shi et al. 2020) and a GRU state p_i (Eq. 5); one set of weights for all UAVs.
+By default the actor ascends every Q_i with every UAV's action from the current actor, in one
+critic call (FACMAC's centralised gradient); the paper's Eq. (8), a call per UAV with only a_i
+new, is --no-centralised-gradient: as good over seeds 1-3, each round slower (docs/variants.md).
 """
 
 import copy
@@ -64,11 +67,11 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 40_000
-    """training episodes (the paper: 25,000): flattens by 21-23k (seeds 1-3); the rest: zero-shot"""
+    """training episodes of all env copies (the paper: 25,000): past the flattening, for scale"""
     buffer_size: int = 100_000
-    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale; 1e5: 1 GB peak"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, four per UAV"""
     batch_size: int = 256
-    """transitions per gradient step (the paper: 1024, a round 3.2x as long as one of 256)"""
+    """transitions per gradient step (the paper: 1024, a round several times as long)"""
     gamma: float = 0.95
     """discount factor (MADDPG: 0.95)"""
     tau: float = 0.01
@@ -96,9 +99,11 @@ class Args:
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
-    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): a round 30% cheaper"""
+    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): fewer, better-aimed
+    actor steps, each following a critic that moved more, and cheaper rounds"""
     update_every: int = 100
-    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
+    """env steps between update rounds (MADDPG: 100): each steps the critics, every policy_delay-th
+    the actors and the targets too"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
@@ -111,7 +116,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class GraphFilter(nn.Module):
-    """Y = sum_{k<K} S^k X H_k (Gama et al.): [..., N, in] -> [..., N, out], the same for all."""
+    """The paper's graph convolution y = sum_k h_k S^k x (after Gama et al.), a weight matrix H_k
+    per tap: Y = sum_{k<K} S^k X H_k, X [..., N, in] a row per UAV, S [..., N, N] the comm graph
+    (degree-normalised) -> [..., N, out], one set of weights for every UAV."""
 
     def __init__(self, in_dim, out_dim, taps):
         super().__init__()
@@ -126,35 +133,52 @@ class GraphFilter(nn.Module):
 
 
 class GraphAttention(nn.Module):
-    """Multi-head attention of each UAV over itself and its neighbours, with edges: Eq. (1)-(3)."""
+    """Multi-head attention of each UAV over itself and its neighbours, with edge features, after
+    the graph transformer of Shi et al. (2020). For receiver i and sender j in N(i) (the UAVs on
+    i's comm graph and i itself), in each head, of width d:
+      (1) q_i = W_q h_i + b_q, k_j = W_k h_j + b_k, v_j = W_v h_j + b_v, e_ij = W_e e_ij + b_e
+      (2) a_ij = <q_i, k_j + e_ij> / sum_{u in N(i)} <q_i, k_u + e_iu>, <q, k> = exp(q.k / sqrt(d))
+      (3) MultiHead(h_i) = Concat(head_1..head_H) W^O, head = sum_{j in N(i)} a_ij (v_j + e_ij)
+    Eq. (2) as printed has no exponential; the graph transformer it follows has, so it is a
+    softmax over N(i) (as printed it can be negative and divide by zero). e_ij is the offset and
+    distance (dx, dy, dz, |.|) from UAV i to UAV j. Added to Eq. (3): W_r h_i, the root skip of
+    the graph libraries, so that a UAV with no neighbour keeps its own features.
+    Dimensions: [..., i, j, h, d], `...` the batch (and Eq. (8)'s rows in the critic)."""
 
     def __init__(self, in_dim, out_dim, heads):
         super().__init__()
         self.heads, self.dim = heads, max(1, out_dim // heads)
-        self.qkv = nn.Linear(in_dim, 3 * heads * self.dim)  # q_i = W_q h_i + b_q, k_j, v_j: Eq. (1)
-        self.edge = nn.Linear(4, heads * self.dim)  # e_ij = W_e (dx, dy, dz, distance) + b_e
-        self.out = nn.Linear(heads * self.dim, out_dim)  # W^O, Eq. (3)
-        self.root = nn.Linear(in_dim, out_dim)  # the skip term: an isolated UAV keeps its features
+        width = heads * self.dim
+        self.W_q, self.W_k, self.W_v = (nn.Linear(in_dim, width) for _ in range(3))  # Eq. (1)
+        self.W_e = nn.Linear(4, width)  # edge features (dx, dy, dz, distance) -> [h * d]
+        self.W_o = nn.Linear(width, out_dim)  # W^O, Eq. (3)
+        self.W_r = nn.Linear(in_dim, out_dim)  # the root skip
 
-    def attention(self, x, graph):
-        """Weights [..., i, j, heads] of sender j for receiver i, values [..., i, j, heads, dim]."""
-        qkv = self.qkv(x).unflatten(-1, (3, self.heads, self.dim))
-        q, k, v = qkv.unsqueeze(-5).unbind(-3)  # each [..., 1, j, heads, dim]
-        edge = self.edge(graph["edges"]).unflatten(-1, (self.heads, self.dim))  # [..., i, j, h, d]
-        scores = (q.transpose(-4, -3) * (k + edge)).sum(-1) / self.dim**0.5  # <q_i, k_j + e_ij>
-        # Eq. (2) as a softmax over j: as printed, without exp, it can be negative or divide by 0
-        weights = scores.masked_fill(~graph["mask"].unsqueeze(-1), float("-inf")).softmax(dim=-2)
-        return weights, v + edge
+    def attention(self, nodes, graph):
+        """a_ij [..., i, j, h] of Eq. (2) and the values v_j + e_ij [..., i, j, h, d]."""
+        heads = (self.heads, self.dim)
+        q = self.W_q(nodes).unflatten(-1, heads)  # q_i, Eq. (1): [..., i, h, d]
+        k = self.W_k(nodes).unflatten(-1, heads)  # k_j: [..., j, h, d]
+        v = self.W_v(nodes).unflatten(-1, heads)  # v_j: [..., j, h, d]
+        e = self.W_e(graph["edges"]).unflatten(-1, heads)  # e_ij: [..., i, j, h, d]
+        keys = k[..., None, :, :, :] + e  # k_j + e_ij: [..., i, j, h, d]
+        scores = (q[..., :, None, :, :] * keys).sum(-1) / self.dim**0.5  # [..., i, j, h]
+        in_reach = graph["mask"][..., None]  # j in N(i): [..., i, j, 1]
+        weights = scores.masked_fill(~in_reach, float("-inf")).softmax(dim=-2)  # Eq. (2), over j
+        return weights, v[..., None, :, :, :] + e  # v_j + e_ij: [..., i, j, h, d]
 
-    def forward(self, x, graph):
-        weights, values = self.attention(x, graph)
-        mixed = (weights.unsqueeze(-1) * values).sum(dim=-3)  # sum_j a_ij (v_j + e_ij), per head
-        return self.out(mixed.flatten(-2)) + self.root(x)  # Eq. (3): heads concatenated, W^O
+    def forward(self, nodes, graph):
+        """nodes [..., N, in] (h_i of every UAV), graph of make_graph -> [..., N, out]."""
+        weights, values = self.attention(nodes, graph)
+        mixed = (weights[..., None] * values).sum(dim=-3)  # sum_j a_ij (v_j + e_ij): [..., i, h, d]
+        return self.W_o(mixed.flatten(-2)) + self.W_r(nodes)  # Eq. (3), heads concatenated, + skip
 
 
 class NodeGRU(nn.GRUCell):
-    """One GRU cell shared by all UAVs: x, h [..., N, hidden] -> the next state [..., N, hidden].
-    Its state is stored with each transition and replayed from there (R2D2's "stored state")."""
+    """Eq. (5), p_{t+1} = RNN(h_t, p_t), as one GRU cell shared by all UAVs (nn.GRUCell's gates,
+    rmaddpg.py writes them out): the features x = h_t and the state h = p_t [..., N, hidden] ->
+    p_{t+1} [..., N, hidden]. Its state is stored with each transition and replayed from there
+    (R2D2's "stored state")."""
 
     def forward(self, x, h):
         return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
@@ -196,7 +220,9 @@ class Actor(nn.Module):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
         hidden = torch.relu(self.embed(obs, comm_graph))
         features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
-        features = self.gru(features, h if self.carry_state else torch.zeros_like(h))  # Eq. (5)
+        # Eq. (5) after the graph layers, not before them as in the paper: the state carries what
+        # the UAV heard, not only what it saw
+        features = self.gru(features, h if self.carry_state else torch.zeros_like(h))
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
@@ -218,15 +244,16 @@ class Critic(nn.Module):
         return self.q_and_state(self.graph_features(obs, actions, positions), h)
 
     def q_own_action(self, obs, stored_actions, new_actions, positions, h):
-        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
-        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
-        N, act_dim] is a graph of its own, read at node i."""
+        """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
+        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
+        (a test holds the two equal, values and gradients), each row a graph read at node i."""
         n = obs.shape[1]
         own = torch.eye(n, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
-        rows = [t.unsqueeze(1).expand(-1, n, -1, -1) for t in (obs, positions)]  # in every row
-        features = self.graph_features(rows[0], joint, rows[1])  # [batch, row, N, hidden]
+        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
+                            stored_actions.unsqueeze(1))
+        obs_rows, positions_rows = (t.unsqueeze(1).expand(-1, n, -1, -1)  # [batch, row, N, .]
+                                    for t in (obs, positions))
+        features = self.graph_features(obs_rows, joint, positions_rows)  # [batch, row, N, hidden]
         own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i
         return self.q_and_state(own_features, h)  # the GRU and head run only where Q_i is read
 
@@ -370,6 +397,15 @@ if __name__ == "__main__":
             h = h_next
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view, p_i its GRU states:
+            #   y_i = r_i + gamma * Q'_i(x', p'_i, a'_1..a'_N) |_{a'_j = mu'(o'_j, p'_j)}    Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, p_i, a_1..a_N) - y_i)^2]                Eq. (6)
+            #   D = grad_{theta_i} mu(a_i | o_i, p_i) * grad_{a_i} Q_i(x, p_i, a_1..a_N)     Eq. (8)
+            #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu(o_i, p_i)}]              Eq. (9)
+            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
+            # One network serves every i (theta_i = theta), so the losses average over the UAVs;
+            # --centralised-gradient (the default) ascends mean_i Q_i(x, p_i, mu(o_1..o_N)) instead
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every:
@@ -406,13 +442,13 @@ if __name__ == "__main__":
                     h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
                     comm_graph = make_graph(batch["adj"], batch["pos"], device)
                     new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, h_in)  # [b, N, 3]
-                    if args.centralised_gradient:  # every a_j from the current actor: one call
+                    if args.centralised_gradient:  # FACMAC: every a_j the current actor's
                         q_new, _ = critic(batch["critic_obs"], new_actions, batch["pos"],
                                           batch["critic_h"])
                     else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
                         q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
                                                        new_actions, batch["pos"], batch["critic_h"])
-                    actor_loss = -q_new.mean()  # Eq. (9): ascend each Q_i
+                    actor_loss = -q_new.mean()  # ascend each Q_i: Eq. (9), or FACMAC's
                     actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                     actor_optimizer.zero_grad()
                     actor_loss.backward()

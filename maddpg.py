@@ -63,7 +63,7 @@ class Args:
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 90_000
-    """training episodes of all env copies (the paper: 25,000): flattens by 67-82k (seeds 1-3)"""
+    """training episodes of all env copies (the paper: 25,000): where the curve has flattened"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper: 5e5 or 1e6)"""
     batch_size: int = 1024
@@ -83,9 +83,11 @@ class Args:
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
-    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): a round 30% cheaper"""
+    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): fewer, better-aimed
+    actor steps, each following a critic that moved more, and cheaper rounds"""
     update_every: int = 100
-    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
+    """env steps between update rounds (MADDPG: 100): each steps the critics, every policy_delay-th
+    the actors and the targets too"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
@@ -98,9 +100,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent.
-    The plain form is a list of N nn.Linear called in a loop; one batched product is N times fewer
-    calls (graph_maddpg.py needs neither: one set of weights serves every UAV)."""
+    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent:
+    what N nn.Linear called in a loop compute, in one batched product (tests/test_maddpg.py holds
+    the two equal; graph_maddpg.py needs neither: one set of weights serves every UAV)."""
 
     def __init__(self, num_agents, in_dim, out_dim):
         super().__init__()
@@ -108,8 +110,10 @@ class AgentLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(num_agents, in_dim, out_dim).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(num_agents, out_dim).uniform_(-bound, bound))
 
-    def forward(self, x):
-        return torch.baddbmm(self.bias.unsqueeze(1), x.transpose(0, 1), self.weight).transpose(0, 1)
+    def forward(self, inputs):
+        by_agent = inputs.transpose(0, 1)  # [N, batch, in]
+        out = torch.baddbmm(self.bias.unsqueeze(1), by_agent, self.weight)  # b_i + in_i W_i, per i
+        return out.transpose(0, 1)  # [batch, N, out]
 
 
 class Actor(nn.Module):
@@ -145,26 +149,27 @@ class Critic(nn.Module):
         return self.q_of_joint_actions(obs, joint)
 
     def q_own_action(self, obs, stored_actions, new_actions):
-        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
-        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
-        N, act_dim] is critic i's joint action."""
+        """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
+        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
+        (a test holds the two equal, values and gradients)."""
         own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
+        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
+                            stored_actions.unsqueeze(1))
         return self.q_of_joint_actions(obs, joint)
 
     def q_of_joint_actions(self, obs, joint):
         """Q_i(x, joint[:, i]) of every critic i: each reads its own row of joint [batch, N, N,
         act_dim]."""
         batch, n = obs.shape[0], self.num_agents
-        all_obs = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x, the same for every critic
-        x = torch.cat([all_obs, joint.reshape(batch, n, -1)], dim=-1)
-        return self.head(self.core(self.embed(x))).squeeze(-1)
+        x = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x = (o_1..o_N), the same for every i
+        inputs = torch.cat([x, joint.reshape(batch, n, -1)], dim=-1)  # [batch, N, N * (obs + act)]
+        return self.head(self.core(self.embed(inputs))).squeeze(-1)
 
 
 def clip_grad_norm_per_agent_(module, max_norm):
     """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
-    nn.utils.clip_grad_norm_ on each of N separate networks does, for weights batched by agent."""
+    nn.utils.clip_grad_norm_ on each of N separate networks does (tests/test_maddpg.py holds the
+    two equal), for weights batched by agent."""
     grads = [p.grad for p in module.parameters()]
     norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]
@@ -215,7 +220,7 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
-                  "critic_obs": ((N, obs_dim), np.float32),  # o with every target in: critics' x
+                  "critic_obs": ((N, obs_dim), np.float32),  # each o_i with every target in: x
                   "next_critic_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32)}
 
@@ -263,6 +268,13 @@ if __name__ == "__main__":
             obs, info = next_obs, next_info
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view (Lowe et al.'s form):
+            #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'_j(o'_j)}              Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
+            #   D = grad_{theta_i} mu_i(a_i | o_i) * grad_{a_i} Q_i(x, a_1..a_N)             Eq. (8)
+            #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu_i(o_i)}]                 Eq. (9)
+            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every:

@@ -1,8 +1,8 @@
 """R-MADDPG (Wang et al. 2020) on the UAV/radar world: Table 1's "RMADDPG" row in Wei et al. (2023).
 
-Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised critic Q_i(x, p_i,
+Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised critic Q_i(o_1..o_N,
 a_1..a_N), trained by Eq. (6)-(9), with weights on an agent axis: one batched product for all N.
-Each network carries a GRU state p_i through the episode (Eq. 5), zero when the episode starts.
+The actor carries a GRU state p_i through the episode (Eq. 5), zero when the episode starts.
 """
 
 import copy
@@ -63,8 +63,8 @@ class Args:
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
-    total_episodes: int = 90_000
-    """training episodes (the paper: 25,000): MADDPG's; the curve flattens by 36-65k (seeds 1-3)"""
+    total_episodes: int = 70_000
+    """training episodes of all env copies (the paper: 25,000): where its curve has flattened"""
     buffer_size: int = 200_000
     """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 2e5"""
     batch_size: int = 1024
@@ -85,12 +85,12 @@ class Args:
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     actor_rnn: bool = True
     """carry the actors' GRU states through the episode (--no-actor-rnn: zero them every step)"""
-    critic_rnn: bool = True
-    """carry the critics' GRU states through the episode (--no-critic-rnn: zero them every step)"""
     policy_delay: int = 2
-    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): a round 30% cheaper"""
+    """rounds per actor update and soft target update (TD3: 2; MADDPG: 1): fewer, better-aimed
+    actor steps, each following a critic that moved more, and cheaper rounds"""
     update_every: int = 100
-    """env steps between update rounds, each updating every critic and actor once (MADDPG: 100)"""
+    """env steps between update rounds (MADDPG: 100): each steps the critics, every policy_delay-th
+    the actors and the targets too"""
     learning_starts: int = 25_600
     """transitions collected before the first update (MADDPG: 1024 * 25)"""
     noise_start: float = 0.3
@@ -103,9 +103,9 @@ class Args:
 
 # ALGO LOGIC: networks
 class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent.
-    The plain form is a list of N nn.Linear called in a loop; one batched product is N times fewer
-    calls (graph_maddpg.py needs neither: one set of weights serves every UAV)."""
+    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent:
+    what N nn.Linear called in a loop compute, in one batched product (tests/test_maddpg.py holds
+    the two equal; graph_maddpg.py needs neither: one set of weights serves every UAV)."""
 
     def __init__(self, num_agents, in_dim, out_dim):
         super().__init__()
@@ -113,12 +113,17 @@ class AgentLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(num_agents, in_dim, out_dim).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(num_agents, out_dim).uniform_(-bound, bound))
 
-    def forward(self, x):
-        return torch.baddbmm(self.bias.unsqueeze(1), x.transpose(0, 1), self.weight).transpose(0, 1)
+    def forward(self, inputs):
+        by_agent = inputs.transpose(0, 1)  # [N, batch, in]
+        out = torch.baddbmm(self.bias.unsqueeze(1), by_agent, self.weight)  # b_i + in_i W_i, per i
+        return out.transpose(0, 1)  # [batch, N, out]
 
 
 class AgentGRUCell(nn.Module):
-    """N independent GRU cells (nn.GRUCell's equations): x [batch, N, in], h [batch, N, H] -> h'.
+    """Eq. (5), p_{t+1} = RNN(h_t, p_t), as N independent GRU cells (nn.GRUCell's equations) of
+    the features x = h_t [batch, N, in] and the state h = p_t [batch, N, H] (torch's names):
+      r = sigmoid(W_r x + U_r h),  z = sigmoid(W_z x + U_z h),  n = tanh(W_n x + r * (U_n h)),
+      h' = (1 - z) * n + z * h,  each product with its bias.
     Its state is stored with each transition and replayed from there (R2D2's "stored state")."""
 
     def __init__(self, num_agents, in_dim, hidden_dim, carry_state=True):
@@ -129,8 +134,8 @@ class AgentGRUCell(nn.Module):
 
     def forward(self, x, h):
         h = h if self.carry_state else torch.zeros_like(h)
-        x_r, x_z, x_n = self.input_gates(x).chunk(3, -1)
-        h_r, h_z, h_n = self.hidden_gates(h).chunk(3, -1)
+        x_r, x_z, x_n = self.input_gates(x).chunk(3, -1)  # W x + b: [batch, N, H] each
+        h_r, h_z, h_n = self.hidden_gates(h).chunk(3, -1)  # U h + b: [batch, N, H] each
         reset, update = torch.sigmoid(x_r + h_r), torch.sigmoid(x_z + h_z)
         return (1 - update) * torch.tanh(x_n + reset * h_n) + update * h
 
@@ -154,41 +159,41 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q_i(o_1..o_N, a_1..a_N): each critic sees every observation and action (centralised)."""
 
-    def __init__(self, num_agents, obs_dim, act_dim, hidden_dim, carry_state=True):
+    def __init__(self, num_agents, obs_dim, act_dim, hidden_dim):
         super().__init__()
         self.num_agents = num_agents
         joint_dim = num_agents * (obs_dim + act_dim)
         self.embed = nn.Sequential(AgentLinear(num_agents, joint_dim, hidden_dim), nn.ReLU())
-        self.core = AgentGRUCell(num_agents, hidden_dim, hidden_dim, carry_state)
+        self.core = nn.Sequential(AgentLinear(num_agents, hidden_dim, hidden_dim), nn.ReLU())
         self.head = AgentLinear(num_agents, hidden_dim, 1)
 
-    def forward(self, obs, actions, h):
-        """Q_i(x, p_i, a_1..a_N) of every i and the next states h' [batch, N, hidden]."""
+    def forward(self, obs, actions):
+        """Q_i(x, a_1..a_N) of every i: [batch, N, obs_dim], [batch, N, act_dim] -> [batch, N]."""
         joint = actions.unsqueeze(1).expand(-1, self.num_agents, -1, -1)  # the same for every i
-        return self.q_of_joint_actions(obs, joint, h)
+        return self.q_of_joint_actions(obs, joint)
 
-    def q_own_action(self, obs, stored_actions, new_actions, h):
-        """Eq. (8)'s Q_i: a_i from the current actor, the other agents' actions as stored. The loop
-        `for i: joint = stored.clone(); joint[:, i] = new[:, i]; q[:, i] = Q_i(x, joint)` in one
-        call (a torch.where over the identity, N critic calls fewer): row i of `joint` [batch, N,
-        N, act_dim] is critic i's joint action."""
+    def q_own_action(self, obs, stored_actions, new_actions):
+        """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
+        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
+        (a test holds the two equal, values and gradients)."""
         own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1), stored_actions.unsqueeze(1))
-        return self.q_of_joint_actions(obs, joint, h)
+        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
+                            stored_actions.unsqueeze(1))
+        return self.q_of_joint_actions(obs, joint)
 
-    def q_of_joint_actions(self, obs, joint, h):
-        """Q_i(x, p_i, joint[:, i]) of every critic i: each reads its own row of joint [batch, N,
-        N, act_dim]."""
+    def q_of_joint_actions(self, obs, joint):
+        """Q_i(x, joint[:, i]) of every critic i: each reads its own row of joint [batch, N, N,
+        act_dim]."""
         batch, n = obs.shape[0], self.num_agents
-        all_obs = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x, the same for every critic
-        x = torch.cat([all_obs, joint.reshape(batch, n, -1)], dim=-1)
-        h_next = self.core(self.embed(x), h)  # its GRU state, Eq. (5)
-        return self.head(h_next).squeeze(-1), h_next
+        x = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x = (o_1..o_N), the same for every i
+        inputs = torch.cat([x, joint.reshape(batch, n, -1)], dim=-1)  # [batch, N, N * (obs + act)]
+        return self.head(self.core(self.embed(inputs))).squeeze(-1)
 
 
 def clip_grad_norm_per_agent_(module, max_norm):
     """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
-    nn.utils.clip_grad_norm_ on each of N separate networks does, for weights batched by agent."""
+    nn.utils.clip_grad_norm_ on each of N separate networks does (tests/test_maddpg.py holds the
+    two equal), for weights batched by agent."""
     grads = [p.grad for p in module.parameters()]
     norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]
@@ -199,6 +204,7 @@ def clip_grad_norm_per_agent_(module, max_norm):
 def make_policy(actor, device):
     """The noise-free policy that evaluation runs: act_fn(obs, info) -> actions [E, N, 3]."""
     memory = {}  # the actor's state, zero at each rollout's first step (a fresh act_fn per rollout)
+
     def act_fn(obs, info):
         with torch.inference_mode():
             obs = torch.as_tensor(obs, device=device)
@@ -223,7 +229,7 @@ if __name__ == "__main__":
 
     # ALGO LOGIC: networks, their targets and optimizers
     actor = Actor(N, obs_dim, act_dim, args.hidden_dim, carry_state=args.actor_rnn).to(device)
-    critic = Critic(N, obs_dim, act_dim, args.hidden_dim, carry_state=args.critic_rnn).to(device)
+    critic = Critic(N, obs_dim, act_dim, args.hidden_dim).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
@@ -241,15 +247,11 @@ if __name__ == "__main__":
     # ALGO LOGIC: what the replay buffer keeps of a transition, each field's shape and type
     transition = {"obs": ((N, obs_dim), np.float32), "actions": ((N, act_dim), np.float32),
                   "rewards": ((N,), np.float32), "next_obs": ((N, obs_dim), np.float32),
-                  "critic_obs": ((N, obs_dim), np.float32),  # o with every target in: critics' x
+                  "critic_obs": ((N, obs_dim), np.float32),  # each o_i with every target in: x
                   "next_critic_obs": ((N, obs_dim), np.float32),
                   "terminated": ((), np.float32),
-                  # the step before, for the actor's second step: kept here, as the ring's oldest
-                  # rows have lost theirs (E rows up, already overwritten)
-                  "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
-                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in and out
-                     for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h",
-                                 "prev_actor_h")}}
+                  **{key: ((N, args.hidden_dim), np.float32)  # the actor's GRU state: in and out
+                     for key in ("actor_h", "next_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     buffer = run.replay_buffer(transition)
@@ -268,22 +270,14 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = {net: torch.zeros(E, N, args.hidden_dim, device=device) for net in ("actor", "critic")}
-        prev_obs, prev_actor_h = np.zeros_like(obs), h["actor"]  # before the first step: nothing
+        h = torch.zeros(E, N, args.hidden_dim, device=device)  # p_i, zero at the episode's start
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
                 obs_t = torch.as_tensor(obs, device=device)
-                actions, _, actor_h = actor(obs_t, h["actor"])  # [E, N, act_dim]
+                actions, _, next_h = actor(obs_t, h)  # [E, N, act_dim], [E, N, hidden]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            # the critic carries a state p_i of its own, so it steps here on what the actor saw and
-            # did: the update starts from these stored states, the targets from the next ones (R2D2)
-            with torch.no_grad():
-                actions_t = torch.as_tensor(actions, device=device)
-                critic_obs_t = torch.as_tensor(info["critic_obs"], device=device)
-                _, critic_h = critic(critic_obs_t, actions_t, h["critic"])
-            h_next = {"actor": actor_h, "critic": critic_h}
 
             # TRY NOT TO MODIFY: step the world and count the episode
             if run.should_stop(actions):  # Ctrl-C, SIGTERM or a non-finite action: stop here
@@ -297,38 +291,37 @@ if __name__ == "__main__":
             for key, value in {"obs": obs, "actions": actions, "rewards": rewards,
                                "next_obs": next_obs, "terminated": terminated,
                                "critic_obs": info["critic_obs"],
-                               "next_critic_obs": next_info["critic_obs"],
-                               "prev_obs": prev_obs, "first_step": float(step == 0)}.items():
+                               "next_critic_obs": next_info["critic_obs"]}.items():
                 buffer[key][slots] = value
-            for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
-                               "next_actor_h": actor_h, "next_critic_h": critic_h,  # and out
-                               "prev_actor_h": prev_actor_h}.items():
-                buffer[key][slots] = state.cpu().numpy()
+            buffer["actor_h"][slots], buffer["next_actor_h"][slots] = h.cpu(), next_h.cpu()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
-            prev_obs, prev_actor_h = obs, h["actor"]
-            obs, info = next_obs, next_info
-            h = h_next
+            obs, info, h = next_obs, next_info, next_h
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view, p_i its GRU state:
+            #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'_j(o'_j, p'_j)}        Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
+            #   D = grad_{theta_i} mu_i(a_i | o_i, p_i) * grad_{a_i} Q_i(x, a_1..a_N)        Eq. (8)
+            #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu_i(o_i, p_i)}]            Eq. (9)
+            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
+            # The paper's Q_i also reads p_i; x hides nothing here, so the critic needs no memory
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every:
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # the critics and the targets step once from the states stored with the
-                # transition (as old as it is): they read critic_obs, which hides nothing, so no
-                # gradient need reach an earlier step; the actor twice, from the step before (below)
+                # the actors step once from the states stored with the transition (R2D2's stored
+                # state, as old as the transition)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
                                                       batch["next_actor_h"])  # a'_j, all j
-                    next_q, _ = target_critic(batch["next_critic_obs"], next_actions,
-                                              batch["next_critic_h"])  # [batch, N]
+                    next_q = target_critic(batch["next_critic_obs"], next_actions)  # [batch, N]
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q, _ = critic(batch["critic_obs"], batch["actions"],
-                              batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N)
+                q = critic(batch["critic_obs"], batch["actions"])  # [batch, N]: Q_i(x, a_1..a_N)
                 critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -338,14 +331,10 @@ if __name__ == "__main__":
                 # the actor and the targets every policy_delay-th round only (TD3's delayed
                 # policy update): each actor step then follows a critic that moved more
                 if update_rounds % args.policy_delay == 0:
-                    # the actor's state again from the step before, so that the gradient reaches
-                    # what that step wrote into it: one step of truncated backprop through time
-                    _, _, h_again = actor(batch["prev_obs"], batch["prev_actor_h"])  # Eq. (5)
-                    first = batch["first_step"][:, None, None] > 0  # no step before: stored zeros
-                    h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
-                    new_actions, pre_tanh, _ = actor(batch["obs"], h_in)  # [batch, N, act_dim]
-                    q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
-                                                   new_actions, batch["critic_h"])  # Eq. (8)
+                    new_actions, pre_tanh, _ = actor(batch["obs"],
+                                                     batch["actor_h"])  # [batch, N, act_dim]
+                    q_new = critic.q_own_action(batch["critic_obs"], batch["actions"],
+                                                new_actions)  # Eq. (8)
                     actor_loss = -q_new.mean(dim=0).sum()  # Eq. (9): ascend each Q_i
                     actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean((0, 2)).sum()
                     actor_optimizer.zero_grad()

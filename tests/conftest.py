@@ -1,5 +1,6 @@
 """Helpers to run the algorithm scripts, in-process (fast) or as a subprocess (exit codes)."""
 
+import concurrent.futures
 import contextlib
 import glob
 import json
@@ -20,6 +21,12 @@ TINY = ("--no-capture-gif --total-episodes 32 --num-envs 16 --learning-starts 25
 TINY += ["--eval-num-agents"]  # no zero-shot evaluation: the tests that want one ask for it
 """a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one
 round per 50"""
+
+
+SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
+                  " --eval-episodes 50 --no-capture-gif --eval-num-agents").split()
+"""a training of about half a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
+to learn in fewer steps), each script's defaults otherwise"""
 
 
 def changed_lines(a, b):
@@ -71,6 +78,31 @@ def algorithm(request):
     return request.param
 
 
+@pytest.fixture(scope="session")
+def short_trainings(request, tmp_path_factory):
+    """SHORT_TRAINING of each script whose learning test is in this session (tests/test_<script>.py
+    asks for it), two at a time in subprocesses (a core each), all started by the first test that
+    asks: {script: a future of (the finished process, its output folder)}."""
+    out = tmp_path_factory.mktemp("short_trainings")
+    wanted = {item.module.__name__.removeprefix("test_") for item in request.session.items
+              if "short_trainings" in item.fixturenames}
+
+    def train(script):
+        done = run_subprocess(script, *SHORT_TRAINING, "--output-dir", str(out / script),
+                              timeout=1200)
+        return done, out / script
+
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        yield {script: pool.submit(train, script) for script in ALGORITHMS if script in wanted}
+
+
+def short_training_score(short_trainings, script):
+    """The normalised score of a script's short training on 3 UAVs, once it has finished."""
+    done, folder = short_trainings[script].result()
+    assert done.returncode == 0, done.stderr[-2000:]
+    return read_json(os.path.join(only_run_dir(folder), "eval.json"))["normalized_score"]
+
+
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
     """One tiny training run per script, shared by the tests that only read its outputs."""
@@ -102,14 +134,15 @@ def assert_each_transition_keeps_the_step_before(finished, fields):
         assert (kept[later] == buffer[field][later - args.num_envs]).all(), field
 
 
-def assert_targets_start_from_the_stored_next_states(finished):
-    """Only the actor and the critic step while acting; the target networks start from their next
-    states (R2D2's stored state): next_<net>_h of a transition is <net>_h of the row one step later
-    of the same copy (E rows down the ring), and never zero, as a GRU's output after a step."""
+def assert_targets_start_from_the_stored_next_states(finished, nets=("actor", "critic")):
+    """Only the online networks with a state step while acting; the target networks start from
+    their next states (R2D2's stored state): next_<net>_h of a transition is <net>_h of the row one
+    step later of the same copy (E rows down the ring), and never zero, as a GRU's output after a
+    step."""
     buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
     last = (np.arange(filled) // args.num_envs) % args.max_steps == args.max_steps - 1
     within = np.flatnonzero(~last[:filled - args.num_envs])
-    for net in ("actor", "critic"):
+    for net in nets:
         stored_next = buffer[f"next_{net}_h"][:filled]
         assert (stored_next[within] == buffer[f"{net}_h"][within + args.num_envs]).all(), net
         assert (np.abs(stored_next).sum(axis=(1, 2)) > 0).all(), net

@@ -1,5 +1,5 @@
-"""R-MADDPG's invariants: recurrent states reset at each episode, stored with every transition,
-ablations work."""
+"""R-MADDPG's invariants: the actor's recurrent state resets at each episode and is stored with
+every transition, the critic is MADDPG's, the ablation works."""
 
 import contextlib
 import os
@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before,
-                      assert_targets_start_from_the_stored_next_states, run_for_globals)
+from conftest import ROOT, TINY, assert_targets_start_from_the_stored_next_states, run_for_globals
 from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
@@ -30,9 +29,10 @@ def finished(request, tmp_path_factory):
 
 def test_stored_states_have_the_buffer_layout(finished):
     buffer, args = finished["buffer"], finished["args"]
-    for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h"):
+    for key in ("actor_h", "next_actor_h"):
         assert buffer[key].shape == (args.buffer_size, N, HIDDEN)
         assert buffer[key].dtype == np.float32
+    assert not [key for key in buffer if "critic_h" in key or key.startswith("prev_")]
 
 
 def test_states_reset_to_zero_at_every_episode_start(finished):
@@ -41,14 +41,13 @@ def test_states_reset_to_zero_at_every_episode_start(finished):
     # the ring is written copy by copy
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
     first, later = step_in_episode == 0, step_in_episode > 0
-    for key in ("actor_h", "critic_h"):
-        assert np.all(buffer[key][:filled][first] == 0), key
-        # carried within the episode
-        assert np.all(np.abs(buffer[key][:filled][later]).sum(axis=(1, 2)) > 0), key
+    assert np.all(buffer["actor_h"][:filled][first] == 0)
+    # carried within the episode
+    assert np.all(np.abs(buffer["actor_h"][:filled][later]).sum(axis=(1, 2)) > 0)
 
 
 def test_targets_start_from_the_stored_next_states(finished):
-    assert_targets_start_from_the_stored_next_states(finished)
+    assert_targets_start_from_the_stored_next_states(finished, nets=("actor",))
 
 
 def test_stored_states_chain_through_the_episode(finished):
@@ -67,8 +66,15 @@ def test_stored_states_chain_through_the_episode(finished):
         assert np.allclose(buffer["next_actor_h"][step[t]], h.numpy(), atol=1e-6)
 
 
-def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):
-    assert_each_transition_keeps_the_step_before(finished, ["obs", "actor_h"])
+def test_the_critic_is_maddpgs_and_reads_no_state():
+    """critic_obs hides nothing, so Q_i needs no memory: the critic is maddpg.py's, to the float."""
+    maddpg = runpy.run_path(str(ROOT / "maddpg.py"), run_name="maddpg_module")
+    torch.manual_seed(0)
+    ours = rmaddpg["Critic"](N, OBS, ACT, HIDDEN)
+    torch.manual_seed(0)
+    theirs = maddpg["Critic"](N, OBS, ACT, HIDDEN)
+    obs, actions = torch.randn(4, N, OBS), torch.rand(4, N, ACT)
+    assert torch.equal(ours(obs, actions), theirs(obs, actions))
 
 
 def test_policy_carries_its_state_and_starts_fresh():
@@ -81,37 +87,28 @@ def test_policy_carries_its_state_and_starts_fresh():
     assert np.array_equal(rmaddpg["make_policy"](actor, torch.device("cpu"))(obs, None), first)
 
 
-@pytest.mark.parametrize("network", ["Actor", "Critic"])
-def test_no_rnn_ablation_ignores_the_state(network):
+def test_no_rnn_ablation_ignores_the_state():
     torch.manual_seed(0)
-    model = rmaddpg[network](N, OBS, ACT, HIDDEN, False)
-    obs, actions = torch.randn(4, N, OBS), torch.rand(4, N, ACT)
-    inputs = (obs,) if network == "Actor" else (obs, actions)
-    zero, other = model(*inputs, torch.zeros(4, N, HIDDEN)), model(*inputs,
-                                                                   torch.randn(4, N, HIDDEN))
+    model = rmaddpg["Actor"](N, OBS, ACT, HIDDEN, False)
+    obs = torch.randn(4, N, OBS)
+    zero, other = model(obs, torch.zeros(4, N, HIDDEN)), model(obs, torch.randn(4, N, HIDDEN))
     assert torch.equal(zero[0], other[0])
-    recurrent = rmaddpg[network](N, OBS, ACT, HIDDEN, True)
-    assert not torch.equal(recurrent(*inputs, torch.zeros(4, N, HIDDEN))[0],
-                           recurrent(*inputs, torch.randn(4, N, HIDDEN))[0])
+    recurrent = rmaddpg["Actor"](N, OBS, ACT, HIDDEN, True)
+    assert not torch.equal(recurrent(obs, torch.zeros(4, N, HIDDEN))[0],
+                           recurrent(obs, torch.randn(4, N, HIDDEN))[0])
 
 
-@pytest.mark.parametrize("flag, ablated", [("--no-actor-rnn", "actor"),
-                                           ("--no-critic-rnn", "critic")])
-def test_ablation_flags_zero_the_state_of_the_network_they_name(flag, ablated, tmp_path):
-    """The trained networks of an ablation run: the one the flag names (and its target) ignores
-    the state it is given, the other still reads its own."""
+def test_the_ablation_flag_zeroes_the_state_of_the_trained_actors(tmp_path):
+    """--no-actor-rnn: the trained actor and its target ignore the state they are given."""
     with contextlib.redirect_stdout(open(os.devnull, "w")):
-        run = run_for_globals("rmaddpg", *TINY, flag, "--output-dir", str(tmp_path))
+        run = run_for_globals("rmaddpg", *TINY, "--no-actor-rnn", "--output-dir", str(tmp_path))
     assert run["update_rounds"] > 0
-    obs, actions, width = torch.randn(4, N, OBS), torch.rand(4, N, ACT), run["args"].hidden_dim
-    for name in ("actor", "critic", "target_actor", "target_critic"):
-        network = run[name]
-        inputs = (obs,) if name.endswith("actor") else (obs, actions)
+    obs, width = torch.randn(4, N, OBS), run["args"].hidden_dim
+    for name in ("actor", "target_actor"):
         with torch.no_grad():
-            zero = network(*inputs, torch.zeros(4, N, width))[0]
-            other = network(*inputs, torch.randn(4, N, width))[0]
-        assert network.core.carry_state == (name.removeprefix("target_") != ablated), name
-        assert torch.equal(zero, other) == (name.removeprefix("target_") == ablated), name
+            zero = run[name](obs, torch.zeros(4, N, width))[0]
+            other = run[name](obs, torch.randn(4, N, width))[0]
+        assert not run[name].core.carry_state and torch.equal(zero, other), name
 
 
 def test_gru_cell_matches_torch_gru_cell():

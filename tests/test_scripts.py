@@ -757,3 +757,43 @@ def test_every_network_fits_at_the_limits_of_its_args(algorithm):
         networks = [found["Actor"](*sizes), found["Critic"](*sizes)]
     parameters = sum(p.numel() for net in networks for p in net.parameters())
     assert parameters > 0 and 5 * 4 * parameters < 6 * 2**30
+
+
+def run_watching_the_critic_steps(algorithm, monkeypatch, *flags):
+    """A TINY run of the script; returns its globals and, taken just before each critic step (the
+    first step of every update round), copies of the online and target networks' parameters."""
+    taken, init = [], training_run.TrainingRun.__init__
+
+    def init_and_watch(self, args, variant, modules, policy_factory):
+        init(self, args, variant, modules, policy_factory)
+        nets = ("actor", "critic", "target_actor", "target_critic")
+
+        def take(optimizer, *_):
+            taken.append({n: [p.detach().clone() for p in modules[n].parameters()] for n in nets})
+
+        modules["critic_optimizer"].register_step_pre_hook(take)
+
+    monkeypatch.setattr(training_run.TrainingRun, "__init__", init_and_watch)
+    with contextlib.redirect_stdout(io.StringIO()):
+        found = run_for_globals(algorithm, *TINY, *flags)
+    return found, taken
+
+
+def test_the_soft_update_moves_every_target_by_tau_in_delayed_rounds_only(algorithm, tmp_path,
+                                                                          monkeypatch):
+    """theta' <- tau theta + (1 - tau) theta' (Algorithm 1), with TD3's delay: between the critic
+    steps of rounds r and r + 1, every target parameter moves by exactly tau toward its online
+    parameter (as it is after round r's steps) where r is a multiple of policy_delay, and not at
+    all in the other rounds; the online actor moves in those rounds only."""
+    found, taken = run_watching_the_critic_steps(algorithm, monkeypatch, "--output-dir",
+                                                 str(tmp_path))
+    tau, delay = found["args"].tau, found["args"].policy_delay
+    assert len(taken) == found["update_rounds"] > 2 * delay
+    for r, (before, after) in enumerate(zip(taken, taken[1:])):
+        for net in ("actor", "critic"):
+            pairs = zip(before[f"target_{net}"], after[f"target_{net}"], after[net])
+            for old, new, online in pairs:
+                expected = torch.lerp(old, online, tau) if r % delay == 0 else old
+                assert torch.equal(new, expected), (r, net)
+        moved = any(not torch.equal(a, b) for a, b in zip(before["actor"], after["actor"]))
+        assert moved == (r % delay == 0), r
