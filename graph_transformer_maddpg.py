@@ -149,7 +149,9 @@ class GraphAttention(nn.Module):
         super().__init__()
         self.heads, self.dim = heads, max(1, out_dim // heads)
         width = heads * self.dim
-        self.W_q, self.W_k, self.W_v = (nn.Linear(in_dim, width) for _ in range(3))  # Eq. (1)
+        # W_q, W_k and W_v stacked, one product: three layers compute the same, but in other floats
+        # (the main command's seed 1 then scored 0.952, 0.57 zero-shot on 6: docs/variants.md)
+        self.W_qkv = nn.Linear(in_dim, 3 * width)
         self.W_e = nn.Linear(4, width)  # edge features (dx, dy, dz, distance) -> [h * d]
         self.W_o = nn.Linear(width, out_dim)  # W^O, Eq. (3)
         self.W_r = nn.Linear(in_dim, out_dim)  # the root skip
@@ -157,9 +159,8 @@ class GraphAttention(nn.Module):
     def attention(self, nodes, graph):
         """a_ij [..., i, j, h] of Eq. (2) and the values v_j + e_ij [..., i, j, h, d]."""
         heads = (self.heads, self.dim)
-        q = self.W_q(nodes).unflatten(-1, heads)  # q_i, Eq. (1): [..., i, h, d]
-        k = self.W_k(nodes).unflatten(-1, heads)  # k_j: [..., j, h, d]
-        v = self.W_v(nodes).unflatten(-1, heads)  # v_j: [..., j, h, d]
+        q, k, v = self.W_qkv(nodes).unflatten(-1, (3, *heads)).unbind(-3)  # q_i, k_j, v_j, Eq. (1)
+        # q [..., i, h, d], k and v [..., j, h, d]: the same UAVs, read as receivers or senders
         e = self.W_e(graph["edges"]).unflatten(-1, heads)  # e_ij: [..., i, j, h, d]
         keys = k[..., None, :, :, :] + e  # k_j + e_ij: [..., i, j, h, d]
         scores = (q[..., :, None, :, :] * keys).sum(-1) / self.dim**0.5  # [..., i, j, h]

@@ -4,10 +4,10 @@ check, a run's folder and what it writes there, and how a run stops.
 
 A run folder `<output_dir>/<exp_name>__<seed>__<time>` receives args.json, progress.csv (a row per
 batch of episodes, with a progress bar beside it), learning_curve.png, model.pt, eval.json and the
-evaluation's pictures. Ctrl-C and SIGTERM are only noted, and training stops at the next step; the
-model is saved before the signals get their usual meaning back. No algorithm lives here: the
-networks, the buffer's fields, the noise and the updates are in each script, the rules and the
-score in env_wargame.py.
+evaluation's pictures. Ctrl-C and SIGTERM are only noted, and training (or evaluation) stops at
+the next step; the model is saved before the signals get their usual meaning back. No algorithm
+lives here: the networks, the buffer's fields, the noise and the updates are in each script, the
+rules and the score in env_wargame.py.
 """
 
 import argparse

@@ -3,6 +3,7 @@
 import concurrent.futures
 import contextlib
 import glob
+import inspect
 import json
 import os
 import pathlib
@@ -25,8 +26,11 @@ round per 50"""
 
 SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
                   " --eval-episodes 50 --no-capture-gif --eval-num-agents").split()
-"""a training of about half a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
-to learn in fewer steps), each script's defaults otherwise"""
+"""a training of about a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps, to
+learn in fewer steps), each script's defaults otherwise"""
+SHORT_TRAINING_OF = {"graph_transformer_maddpg": ["--batch-size", "64", "--update-every", "10"]}
+"""where a script learns more in that minute with smaller, more frequent rounds (the transformer:
+0.45 against 0.06 with SHORT_TRAINING alone)"""
 
 
 def changed_lines(a, b):
@@ -78,18 +82,30 @@ def algorithm(request):
     return request.param
 
 
-@pytest.fixture(scope="session")
+def learns(item):
+    """Whether a test is a learning test: it takes the short_trainings fixture as an argument."""
+    return "short_trainings" in inspect.signature(item.obj).parameters
+
+
+def pytest_collection_modifyitems(items):
+    """The learning tests last: their trainings run beside the other tests (short_trainings)."""
+    items.sort(key=learns)  # a stable sort: the others stay in their order
+
+
+@pytest.fixture(scope="session", autouse=True)
 def short_trainings(request, tmp_path_factory):
     """SHORT_TRAINING of each script whose learning test is in this session (tests/test_<script>.py
-    asks for it), two at a time in subprocesses (a core each), all started by the first test that
-    asks: {script: a future of (the finished process, its output folder)}."""
+    asks for it), two at a time in subprocesses started with the session's first test, so that
+    they use the core the other tests leave idle: {script: a future of (the finished process, its
+    output folder)}."""
     out = tmp_path_factory.mktemp("short_trainings")
     wanted = {item.module.__name__.removeprefix("test_") for item in request.session.items
-              if "short_trainings" in item.fixturenames}
+              if learns(item)}
 
     def train(script):
-        done = run_subprocess(script, *SHORT_TRAINING, "--output-dir", str(out / script),
-                              timeout=1200)
+        flags = [*SHORT_TRAINING, *SHORT_TRAINING_OF.get(script, []), "--output-dir",
+                 str(out / script)]
+        done = run_subprocess(script, *flags, timeout=1200)
         return done, out / script
 
     with concurrent.futures.ThreadPoolExecutor(2) as pool:

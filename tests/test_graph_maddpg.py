@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals
+from conftest import ROOT, TINY, only_run_dir, read_json, run_for_globals, short_training_score
 from env_wargame import WargameEnv
 
 # definitions only
@@ -105,3 +105,9 @@ def test_trains_directly_on_six_uavs(tmp_path):
     assert run["update_rounds"] > 0
     assert all(torch.isfinite(loss) for loss in (run["critic_loss"], run["actor_loss"]))
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["num_agents"] == 6
+
+
+def test_short_training_beats_random_clearly(short_trainings):
+    """conftest's SHORT_TRAINING must clear random (0) and standing still (0.03) by far; it scores
+    0.11 on this repo's machine."""
+    assert short_training_score(short_trainings, "graph_maddpg") > 0.06

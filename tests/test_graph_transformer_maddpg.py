@@ -11,7 +11,7 @@ import torch
 
 from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before,
                       assert_targets_start_from_the_stored_next_states, only_run_dir, read_json,
-                      run_for_globals)
+                      run_for_globals, short_training_score)
 from env_wargame import WargameEnv
 
 # definitions only
@@ -173,3 +173,9 @@ def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry
         assert run[name].carry_state == carry_state, name
     assert run["update_rounds"] > 0
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4
+
+
+def test_short_training_beats_random_clearly(short_trainings):
+    """conftest's SHORT_TRAINING (with its rounds of 64 transitions every 10 env steps) must clear
+    random (0) and standing still (0.03) by far; it scores 0.45 on this repo's machine."""
+    assert short_training_score(short_trainings, "graph_transformer_maddpg") > 0.2

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, assert_targets_start_from_the_stored_next_states, run_for_globals
+from conftest import (ROOT, TINY, assert_targets_start_from_the_stored_next_states, run_for_globals,
+                      short_training_score)
 from env_wargame import WargameEnv
 
 rmaddpg = runpy.run_path(str(ROOT / "rmaddpg.py"), run_name="rmaddpg_module")  # definitions only
@@ -124,3 +125,9 @@ def test_gru_cell_matches_torch_gru_cell():
         reference.bias_hh.copy_(cell.hidden_gates.bias[1])
     x, h = torch.randn(6, N, 5), torch.randn(6, N, 4)
     assert torch.allclose(cell(x, h)[:, 1], reference(x[:, 1], h[:, 1]), atol=1e-6)
+
+
+def test_short_training_beats_random_clearly(short_trainings):
+    """conftest's SHORT_TRAINING must clear random (0) and standing still (0.03) by far; it scores
+    0.16 on this repo's machine."""
+    assert short_training_score(short_trainings, "rmaddpg") > 0.08
