@@ -13,7 +13,7 @@ CLAIMS = [
     # differ in: one thing where a controlled pair exists, else every difference)
     ("GT on critic and actor earns the most reward per agent", "reward", "GT on critic and actor",
      EVERY_ROW, "everything: scripts, widths, batch sizes, rates and budgets"),
-    ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"], "a GRU in every network"),
+    ("RMADDPG earns more than MADDPG", "reward", "RMADDPG", ["MADDPG"], "a GRU in the actor"),
     ("MADDPG earns more than the graph convolution alone", "reward", "MADDPG", ["Graph"],
      "per-agent layers against shared graph filters"),
     ("Attention earns more than graph convolution", "reward", "GT on critic and actor",
@@ -33,7 +33,7 @@ CLAIMS = [
     ("GT on critic and actor reaches the goal in the fewest steps, N = 9", "steps at 9",
      "GT on critic and actor", EVERY_ROW, "as at N = 6 (the curriculum's network on 9)"),
     ("RMADDPG earns more than MADDPG, where memory matters", "reward", "RMADDPG, memory world",
-     ["MADDPG, memory world"], "a GRU in every network, on the world of targets every 25 steps"),
+     ["MADDPG, memory world"], "a GRU in the actor, on the world of targets every 25 steps"),
     ("The RNN earns more than no RNN, in the graph transformer, where memory matters", "reward",
      "GT on critic and actor, memory world", ["GT script, no RNN, memory world"],
      "GRU states carried against zeroed ones, on the world of targets every 25 steps"),

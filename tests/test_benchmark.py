@@ -298,9 +298,12 @@ def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     assert neither_ran in text
     # one of two ran; each claim names what its rows differ in, the Args read off the scripts
     rnn_claim = next(line for line in text.splitlines() if "| RMADDPG earns more than" in line)
-    buffers = [rows.script_defaults(s, "buffer_size")["buffer_size"] for s in ("rmaddpg", "maddpg")]
-    assert ("| a GRU in every network; Args: buffer_size {:,} against {:,} |".format(*buffers)
-            in rnn_claim)  # the same budgets: only what differs is named
+    budgets = [rows.script_defaults(s, "buffer_size", "total_episodes")
+               for s in ("rmaddpg", "maddpg")]
+    apart = ("| a GRU in the actor; Args: buffer_size {:,} against {:,}, total_episodes {:,} "
+             "against {:,} |").format(*[b[k] for k in ("buffer_size", "total_episodes")
+                                        for b in budgets])
+    assert apart in rnn_claim  # only what differs is named, read off the scripts
     assert "| return per agent: MADDPG " in rnn_claim
     assert ("| Attention earns more than graph convolution | attention against graph filters in "
             "both networks; Args: actor_transformer True against False, critic_transformer True "
