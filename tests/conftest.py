@@ -4,6 +4,7 @@ import concurrent.futures
 import contextlib
 import glob
 import inspect
+import io
 import json
 import os
 import pathlib
@@ -13,6 +14,8 @@ import sys
 
 import numpy as np
 import pytest
+
+import training_run
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 ALGORITHMS = [name for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
@@ -133,6 +136,26 @@ def trained_run(tmp_path_factory):
         return cache[script]
 
     return get
+
+
+def run_watching_the_critic_steps(algorithm, monkeypatch, *flags):
+    """A TINY run of the script; returns its globals and, taken just before each critic step (the
+    first step of every update round), copies of the online and target networks' parameters."""
+    taken, init = [], training_run.TrainingRun.__init__
+
+    def init_and_watch(self, args, variant, modules, policy_factory):
+        init(self, args, variant, modules, policy_factory)
+        nets = ("actor", "critic", "target_actor", "target_critic")
+
+        def take(optimizer, *_):
+            taken.append({n: [p.detach().clone() for p in modules[n].parameters()] for n in nets})
+
+        modules["critic_optimizer"].register_step_pre_hook(take)
+
+    monkeypatch.setattr(training_run.TrainingRun, "__init__", init_and_watch)
+    with contextlib.redirect_stdout(io.StringIO()):
+        found = run_for_globals(algorithm, *TINY, *flags)
+    return found, taken
 
 
 def assert_each_transition_keeps_the_step_before(finished, fields):

@@ -8,7 +8,8 @@ import runpy
 import pytest
 import torch
 
-from conftest import ROOT, TINY, run_in_process, short_training_score
+from conftest import (ROOT, TINY, run_in_process, run_watching_the_critic_steps,
+                      short_training_score)
 from env_wargame import WargameEnv
 
 # definitions only, no training
@@ -159,8 +160,6 @@ def test_the_td_target_and_the_critic_loss_of_the_last_round_by_hand(tmp_path, m
     """Eq. (7) and (6) recomputed from the last round's batch with the networks as they were at
     its critic step: y_i = r_i + gamma * (1 - d) * Q'_i(x', mu'(o'_1)..mu'(o'_N)) and
     L = sum_i mean_batch (Q_i(x, a) - y_i)^2, to float precision."""
-    from test_scripts import run_watching_the_critic_steps
-
     found, taken = run_watching_the_critic_steps("maddpg", monkeypatch, "--output-dir",
                                                  str(tmp_path))
     batch, gamma, last = found["batch"], found["args"].gamma, taken[-1]

@@ -24,7 +24,7 @@ import pytest
 import torch
 
 from conftest import (ALGORITHMS, ROOT, TINY, only_run_dir, read_json, run_for_globals,
-                      run_in_process, run_subprocess)
+                      run_in_process, run_subprocess, run_watching_the_critic_steps)
 import training_run
 from env_wargame import WargameEnv
 
@@ -757,26 +757,6 @@ def test_every_network_fits_at_the_limits_of_its_args(algorithm):
         networks = [found["Actor"](*sizes), found["Critic"](*sizes)]
     parameters = sum(p.numel() for net in networks for p in net.parameters())
     assert parameters > 0 and 5 * 4 * parameters < 6 * 2**30
-
-
-def run_watching_the_critic_steps(algorithm, monkeypatch, *flags):
-    """A TINY run of the script; returns its globals and, taken just before each critic step (the
-    first step of every update round), copies of the online and target networks' parameters."""
-    taken, init = [], training_run.TrainingRun.__init__
-
-    def init_and_watch(self, args, variant, modules, policy_factory):
-        init(self, args, variant, modules, policy_factory)
-        nets = ("actor", "critic", "target_actor", "target_critic")
-
-        def take(optimizer, *_):
-            taken.append({n: [p.detach().clone() for p in modules[n].parameters()] for n in nets})
-
-        modules["critic_optimizer"].register_step_pre_hook(take)
-
-    monkeypatch.setattr(training_run.TrainingRun, "__init__", init_and_watch)
-    with contextlib.redirect_stdout(io.StringIO()):
-        found = run_for_globals(algorithm, *TINY, *flags)
-    return found, taken
 
 
 def test_the_soft_update_moves_every_target_by_tau_in_delayed_rounds_only(algorithm, tmp_path,
