@@ -210,8 +210,7 @@ class WargameEnv:
         Each argument, when given, replaces that part of the state: xy and vel [E, N, 2],
         z [E, N], targets [E, N, 2], radars [E, M, 2], in world units.
         """
-        if self._t is None:
-            raise RuntimeError("call reset() first: place() edits a running episode")
+        self._require_episode("place() edits a running episode")
         given = {name: np.array(value, dtype=np.float64) for name, value in
                  dict(xy=xy, z=z, vel=vel, targets=targets, radars=radars).items()
                  if value is not None}
@@ -421,6 +420,11 @@ class WargameEnv:
         nearest = offsets[self._env_grid, self._agent_grid, order] * present
         return np.concatenate([nearest, present], axis=-1)
 
+    def _require_episode(self, why):
+        """Methods that read the episode's state raise this sentence before the first reset()."""
+        if self._t is None:
+            raise RuntimeError(f"call reset() first: {why}")
+
     def _check_actions(self, actions):
         expected = (self.num_envs, self.num_agents, self.act_dim)
         if np.iscomplexobj(actions):
@@ -443,8 +447,7 @@ class WargameEnv:
         low to stay under the radar horizon, and stacks UAVs that close in on
         each other at separate altitudes.
         """
-        if self._t is None:
-            raise RuntimeError("call reset() first: the oracle acts in a running episode")
+        self._require_episode("the oracle acts in a running episode")
         match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
         goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
@@ -463,8 +466,7 @@ class WargameEnv:
 
     def frame(self, env_index=0):
         """A snapshot of one copy for `render_episode` (reported: the targets are in obs now)."""
-        if self._t is None:
-            raise RuntimeError("call reset() first: a frame shows a running episode")
+        self._require_episode("a frame shows a running episode")
         if not (isinstance(env_index, (int, np.integer)) and 0 <= env_index < self.num_envs):
             raise ValueError(f"env_index must be an integer in [0, {self.num_envs}), "
                              f"got {env_index!r}")

@@ -371,10 +371,7 @@ class TrainingRun:
         self.bar = tqdm(total=self.args.total_episodes, initial=self.done_before[0], unit="ep",
                         desc=self.variant, dynamic_ncols=True)
 
-        def note(signum, frame):
-            self.stop_signals.append(signum)
-
-        self.handlers = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+        self.handlers = note_signals(self.stop_signals)
 
     def should_stop(self, actions, losses=()):
         """Whether training stops here: Ctrl-C or SIGTERM came, or an action, or a loss that this
@@ -416,8 +413,7 @@ class TrainingRun:
             state |= {name: module.state_dict() for name, module in self.modules.items()}
             write_atomically(model_path, lambda tmp: torch.save(state, tmp))
         plot_progress(self.progress_path, os.path.join(self.run_dir, "learning_curve.png"))
-        for stop, handler in self.handlers.items():
-            signal.signal(stop, handler)
+        give_back(self.handlers)
         if self.diverged:
             refuse(self.variant, f"training diverged by update round {update_rounds} (a "
                                  f"non-finite loss or action): no model saved, progress.csv and "
@@ -437,8 +433,7 @@ class TrainingRun:
         with one sentence (exit 130), the model already saved, no eval.json written."""
         self.run_dir = self.run_dir or make_run_folder(self.args, self.variant)
         signals = []
-        handlers = {s: signal.signal(s, lambda signum, frame: signals.append(signum))
-                    for s in (signal.SIGINT, signal.SIGTERM)}
+        handlers = note_signals(signals)
         try:
             return evaluate(self.run_dir, self.policy_factory, self.args, self.variant,
                             self.trained_from, stop=lambda: bool(signals))
@@ -448,8 +443,20 @@ class TrainingRun:
                   f"{self.run_dir}", file=sys.stderr)
             sys.exit(130)
         finally:
-            for stop, handler in handlers.items():
-                signal.signal(stop, handler)
+            give_back(handlers)
+
+
+def note_signals(noted):
+    """From here Ctrl-C and SIGTERM only append themselves to the list `noted`; returns the
+    handlers they had, for give_back."""
+    return {s: signal.signal(s, lambda signum, frame: noted.append(signum))
+            for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def give_back(handlers):
+    """The signals' handlers as note_signals found them."""
+    for stop, handler in handlers.items():
+        signal.signal(stop, handler)
 
 
 def earlier_rows(checkpoint, episodes):

@@ -690,6 +690,8 @@ def test_a_signal_during_evaluation_ends_it_with_one_sentence(tmp_path, trained_
     """Ctrl-C (and SIGTERM) during --eval-only: noted like training's, also when it lands inside a
     pymunk callback, which would swallow a KeyboardInterrupt: the rollout stops at its next step,
     no eval.json is written, and the handlers are given back."""
+    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")  # trained before the patch
+    capsys.readouterr()
     ffi, step, steps = cffi.FFI(), WargameEnv.step, []
 
     def step_with_a_signal_inside_a_callback(self, actions):
@@ -700,8 +702,6 @@ def test_a_signal_during_evaluation_ends_it_with_one_sentence(tmp_path, trained_
         return step(self, actions)
 
     monkeypatch.setattr(WargameEnv, "step", step_with_a_signal_inside_a_callback)
-    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
-    capsys.readouterr()
     handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
     try:
         code = run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--output-dir",
@@ -720,6 +720,8 @@ def test_sigterm_while_the_gif_is_drawn_leaves_no_partial_gif(tmp_path, trained_
                                                              capsys):
     import matplotlib.animation
 
+    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")  # trained before the patch
+    capsys.readouterr()
     grab, frames = matplotlib.animation.PillowWriter.grab_frame, []
 
     def grab_with_a_signal(self, **kwargs):
@@ -729,8 +731,6 @@ def test_sigterm_while_the_gif_is_drawn_leaves_no_partial_gif(tmp_path, trained_
         return grab(self, **kwargs)
 
     monkeypatch.setattr(matplotlib.animation.PillowWriter, "grab_frame", grab_with_a_signal)
-    checkpoint = os.path.join(trained_run("maddpg"), "model.pt")
-    capsys.readouterr()
     assert run_in_process("maddpg", "--eval-only", "--checkpoint", checkpoint, "--capture-gif",
                           "--output-dir", str(tmp_path)) == 130
     assert "evaluation stopped by SIGTERM" in capsys.readouterr().err
