@@ -13,6 +13,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --re-evaluate --results RESULTS.md  # finished models evaluated again
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
     python benchmark.py --memory-probe                 # what a policy without memory can do
+    python benchmark.py --planner-probe                # how fast each way of picking targets is
 
 At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
@@ -32,7 +33,7 @@ import os
 import sys
 import tempfile
 
-from benchmarking import cost, fail, memory, report, rows, sweep, tables
+from benchmarking import cost, fail, memory, planners, report, rows, sweep, tables
 from training_run import write_text
 
 
@@ -79,6 +80,9 @@ def parse_args(argv):
     add("--memory-probe", action="store_true",
         help="train nothing: scripted policies without memory against the oracle where the "
              "targets are reported every k steps (--target-report-every), and print the table")
+    add("--planner-probe", action="store_true",
+        help="train nothing: the oracle's controller with the choice of targets made by the "
+             "optimal matching, a greedy central planner or a local rule, and print the table")
     add("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     args = parser.parse_args(argv)
     for name in ("variants", "seeds", "num_agents"):
@@ -118,6 +122,9 @@ def main(argv=None):
         return 0
     if args.memory_probe:
         print(memory.probe_table())
+        return 0
+    if args.planner_probe:
+        print(planners.planner_table())
         return 0
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)

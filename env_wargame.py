@@ -33,6 +33,11 @@ short of their targets.
 
 By default (`share_covered=True`) each target slot flags a target that a nearer
 teammate covers and lists such targets last, so a UAV sees the targets left.
+With `share_target_distances=True` (Fair-MARL's occupancy idea) each slot also
+holds the nearest teammate's distance to that target and how many teammates are
+nearer to it than this UAV (capped at what 3 UAVs can count), as teammates would
+broadcast them: a UAV can tell which target a teammate will take before it
+arrives. No UAV is told a target of its own.
 With `target_report_every=k` the targets reach the observations only every k
 steps (a reconnaissance update): a UAV must remember them; `info["critic_obs"]`
 is each UAV's observation with its target slots filled at every step, what the
@@ -119,8 +124,8 @@ class WargameEnv:
                  max_speed=1.0, max_accel=4.0, damping=0.25, climb_rate=0.5, z_min=0.1,
                  z_max=1.0, z_separation=0.1, radar_range_low=0.2, radar_range_high=0.7,
                  detect_penalty=0.1, reward="coverage", beta=None, collision_price=2.0,
-                 cover_bonus=1.0, share_covered=True, target_report_every=1, dt=0.1,
-                 substeps=None):
+                 cover_bonus=1.0, share_covered=True, share_target_distances=False,
+                 target_report_every=1, dt=0.1, substeps=None):
         given = locals()
         numbers = {name: given[name] for name in REAL_ARGUMENTS} | (
             {} if beta is None else {"beta": beta})
@@ -155,8 +160,9 @@ class WargameEnv:
                 within = f"in [{least}, {most}]" if most else "a positive integer"
                 raise ValueError(f"{name} must be {'an integer ' * bool(most)}{within}, "
                                  f"got {value!r}")
-        if type(share_covered) is not bool:
-            raise ValueError(f"share_covered must be True or False, got {share_covered!r}")
+        for name in ("share_covered", "share_target_distances"):
+            if type(given[name]) is not bool:
+                raise ValueError(f"{name} must be True or False, got {given[name]!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         self.num_agents, self.num_radars = num_agents, num_radars
@@ -177,10 +183,13 @@ class WargameEnv:
         self.beta = num_agents * self._diagonal if beta is None else beta
         self.reward, self.collision_price, self.cover_bonus = reward, collision_price, cover_bonus
         self.share_covered, self.target_report_every = share_covered, target_report_every
+        self.share_target_distances = share_target_distances
         self._distance_scale = math.sqrt(num_agents / 3)  # the arena's growth: 1 at N = 3
-        # self (x, y, z, vx, vy) + k targets (dx, dy, [a nearer teammate covers it,] present)
+        # self (x, y, z, vx, vy) + k targets (dx, dy, [a nearer teammate covers it,] [the nearest
+        #     teammate's distance to it, teammates nearer to it,] present)
         #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
-        self.obs_dim = 5 + (3 + share_covered) * k_targets + 4 * k_mates + 4 * k_radars
+        self.target_slot_dim = 3 + share_covered + 2 * share_target_distances
+        self.obs_dim = 5 + self.target_slot_dim * k_targets + 4 * k_mates + 4 * k_radars
         self._agent_index = np.arange(num_agents)
         self._env_grid = np.arange(num_envs)[:, None, None]
         self._agent_grid = np.arange(num_agents)[None, :, None]
@@ -385,16 +394,20 @@ class WargameEnv:
         E, N = self.num_envs, self.num_agents
         own = np.concatenate([self.xy / self.arena_half, m["height"][..., None],
                               self.vel / self.max_speed], axis=-1)
+        dist = m["target_dist"]  # [E, uav, target]
+        nearer = dist[:, None] < dist[:, :, None]  # [E, i, j, target]: j is nearer to it than i
+        slot, order_by = [m["to_target"]], dist
         if self.share_covered:  # targets a nearer teammate covers go last, flagged
-            covering = m["target_dist"] < self.goal_radius  # [E, uav, target]
-            nearer = m["target_dist"][:, None] < m["target_dist"][:, :, None]  # [E, i, j, target]
-            taken = (covering[:, None] & nearer).any(axis=2)  # [E, i, target]: such a j is on it
-            targets = self._nearest(np.concatenate([m["to_target"], taken[..., None]], axis=-1),
-                                    m["target_dist"] + 2 * self._diagonal * taken,
-                                    np.ones((E, N, N), dtype=bool), self.k_targets)
-        else:
-            targets = self._nearest(m["to_target"], m["target_dist"],
-                                    np.ones((E, N, N), dtype=bool), self.k_targets)
+            taken = ((dist < self.goal_radius)[:, None] & nearer).any(axis=2)  # [E, i, target]
+            slot.append(taken[..., None])
+            order_by = dist + 2 * self._diagonal * taken
+        if self.share_target_distances:  # who else heads for it: what the teammates broadcast
+            others = np.where(self._not_self[..., None], dist[:, None], self._diagonal)
+            # capped at k_mates, what 3 UAVs can count, so that 20 UAVs read no unseen value
+            rank = np.minimum(nearer.sum(axis=2), self.k_mates) / self.k_mates  # [E, i, target]
+            slot += [others.min(axis=2)[..., None], rank[..., None]]
+        targets = self._nearest(np.concatenate(slot, axis=-1), order_by,
+                                np.ones((E, N, N), dtype=bool), self.k_targets)
         mates = self._nearest(m["to_mate"], m["mate_dist"], self._not_self, self.k_mates)
         to_radar = np.concatenate([m["to_radar"], m["seen_by_radar"][..., None]], axis=-1)
         in_range = m["radar_dist"] < self.sensor_range
@@ -438,17 +451,19 @@ class WargameEnv:
         return np.clip(actions, -1.0, 1.0)
 
     # ------------------------------------------------------------------ the oracle and pictures
-    def oracle_actions(self):
+    def oracle_actions(self, assign=None):
         """A scripted controller with full knowledge: [E, N, 3] float32.
 
         Each step it matches UAVs to targets (minimum total distance: exact up to
         EXACT_ASSIGNMENT_MAX_AGENTS UAVs, greedy with pairwise swaps beyond),
         flies to the matched target with a velocity-tracking controller, keeps
         low to stay under the radar horizon, and stacks UAVs that close in on
-        each other at separate altitudes.
+        each other at separate altitudes. assign(distances [E, N, targets]) -> [E, N],
+        min_cost_matching by default, replaces the matching (benchmarking/planners.py).
         """
         self._require_episode("the oracle acts in a running episode")
-        match = min_cost_matching(self._measure()["target_dist"])  # [E, N] target of each UAV
+        assign = assign or min_cost_matching
+        match = assign(self._measure()["target_dist"])  # [E, N] target of each UAV
         goal = np.take_along_axis(self.targets, match[..., None], axis=1)
         offset = goal - self.xy
         dist = np.linalg.norm(offset, axis=-1, keepdims=True)
@@ -740,10 +755,10 @@ def _draw(fig, path, frames, pos, segments, heights, lines, dots):
 
 
 # ---------------------------------------------------------------------- demo and speed
-def measure_speed(num_agents, num_envs, seconds=1.0, seed=0):
+def measure_speed(num_agents, num_envs, seconds=1.0, seed=0, **env_kwargs):
     """Env steps per second (a copy stepping once is one env step), random actions, resets
-    included."""
-    env = WargameEnv(num_agents=num_agents, num_envs=num_envs, seed=seed)
+    included, of the world that env_kwargs give."""
+    env = WargameEnv(num_agents=num_agents, num_envs=num_envs, seed=seed, **env_kwargs)
     actions = np.random.default_rng(seed).uniform(-1, 1, (64, num_envs, num_agents, 3))
     env.reset()
     steps, start = 0, time.perf_counter()

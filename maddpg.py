@@ -59,6 +59,9 @@ class Args:
     """the reward trained on and scored: coverage (see env), matching (EMP) or eq10 (the paper's)"""
     share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
+    share_target_distances: bool = False
+    """UAVs share their distances to the targets: each target slot also says how near the nearest
+    teammate is and how many are nearer (docs/scale.md: it helps the transformer on more UAVs)"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -197,6 +200,7 @@ if __name__ == "__main__":
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
                                  seed=args.seed, reward=args.reward,
                                  share_covered=args.share_covered,
+                                 share_target_distances=args.share_target_distances,
                                  target_report_every=args.target_report_every)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 

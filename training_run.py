@@ -35,7 +35,8 @@ PROGRESS_COLUMNS = ["episode", "global_step", "team_return", "collisions", "dete
 RUN_FIELDS = ("exp_name", "output_dir", "eval_only", "checkpoint", "init_from")
 """the Args that say what a command does and where it writes, not what was trained: a checkpoint's
 values of these are never taken"""
-WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False, "target_report_every": 1}
+WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False,
+                            "share_target_distances": False, "target_report_every": 1}
 """the world a checkpoint written before these Args fields existed was trained on"""
 LIMITS = {"hidden_dim": 512, "heads": 64, "graph_taps": 16, "num_agents": env_wargame.MAX_AGENTS,
           "max_steps": env_wargame.MAX_STEPS, "eval_max_steps": env_wargame.MAX_STEPS,
@@ -518,11 +519,10 @@ def evaluate(run_dir, policy_factory, args, variant, trained_from="", stop=None)
     or picture."""
     results = {}
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
+        world = {name: getattr(args, name) for name in WORLD_BEFORE_ITS_OPTIONS}
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,
-                                                  stop=stop, reward=args.reward,
-                                                  share_covered=args.share_covered,
-                                                  target_report_every=args.target_report_every)
+                                                  stop=stop, **world)
         name = os.path.join(run_dir, "trajectory" + ("" if n == args.num_agents else f"_N{n}"))
         pictures = [name + ".png"] + [name + ".gif"] * (args.capture_gif and n == args.num_agents)
         for path in pictures:

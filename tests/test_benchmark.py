@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import benchmark
-from benchmarking import claims, cost, memory, report, rows, sweep, tables
+import env_wargame
+from benchmarking import claims, cost, memory, planners, report, rows, sweep, tables
 from conftest import ROOT
 
 ROWS = ["MADDPG", "GT on critic and actor"]
@@ -408,6 +409,43 @@ def test_memory_probe_is_a_flag(capsys, monkeypatch):
     monkeypatch.setattr(memory, "probe_table", lambda: probe(episodes=2, report_every=(10,)))
     assert benchmark.main(["--memory-probe"]) == 0
     assert "| k = 10 |" in capsys.readouterr().out
+
+
+def test_the_greedy_planner_takes_the_cheapest_pair_first_and_never_revises():
+    """Two UAVs, two targets: greedy takes the 1.0 pair, leaving 10 (total 11) where the matching
+    pays 2 + 2; on random costs it is a permutation never cheaper than the optimal matching."""
+    dist = np.array([[[1.0, 2.0], [2.0, 10.0]]])
+    assert planners.greedy_matching(dist).tolist() == [[0, 1]]
+    assert env_wargame.min_cost_matching(dist).tolist() == [[1, 0]]
+    costs = np.random.default_rng(0).uniform(size=(50, 5, 5))
+    greedy, best = planners.greedy_matching(costs), env_wargame.min_cost_matching(costs)
+    assert (np.sort(greedy, axis=1) == np.arange(5)).all()
+    greedy_total, best_total = (np.take_along_axis(costs, m[..., None], axis=2).sum(axis=(1, 2))
+                                for m in (greedy, best))
+    assert (greedy_total >= best_total - 1e-12).all() and (greedy_total > best_total).any()
+
+
+def test_the_local_rule_heads_for_the_nearest_target_no_teammate_is_nearer_to():
+    """UAV 0 is nearest to both targets: it takes its nearer one; UAV 1, nearest to none, its own
+    nearest, which is UAV 0's (the deadlock the rule is known for)."""
+    dist = np.array([[[1.0, 2.0], [1.5, 3.0]]])  # [E, uav, target]
+    assert planners.nearest_unclaimed(dist).tolist() == [[0, 0]]
+    dist = np.array([[[1.0, 2.0], [3.0, 1.5]]])  # each UAV nearest to one target
+    assert planners.nearest_unclaimed(dist).tolist() == [[0, 1]]
+
+
+def test_the_planner_probe_orders_the_planners_as_planning_does(capsys, monkeypatch):
+    """On 6 UAVs the optimal matching is fastest and always succeeds, the greedy planner slower,
+    the local rule fails most episodes; the flag prints the table."""
+    text = planners.planner_table(num_agents=(6,), episodes=20)
+    cells = [line.strip(" |").split(" | ")[1] for line in text.splitlines()[2:]]
+    optimal, greedy, local = cells
+    assert "success" not in optimal and float(optimal) < float(greedy.split(",")[0])
+    assert float(local.split("success ")[1]) < 0.5
+    probe = planners.planner_table
+    monkeypatch.setattr(planners, "planner_table", lambda: probe(num_agents=(3,), episodes=2))
+    assert benchmark.main(["--planner-probe"]) == 0
+    assert "| a central planner matching greedily |" in capsys.readouterr().out
 
 
 def test_the_memory_rows_train_on_3_uavs_only_where_memory_matters(tmp_path):

@@ -17,7 +17,8 @@ def random_actions(env, seed=0):
 def quiet_env(**kwargs):
     """One copy, no radars, Eq. (10) and the plain target slots unless asked: rewards are the
     coverage term of Eq. (10) alone."""
-    kwargs = {"num_agents": 2, "reward": "eq10", "share_covered": False} | kwargs
+    kwargs = {"num_agents": 2, "reward": "eq10", "share_covered": False,
+              "share_target_distances": False} | kwargs
     env = WargameEnv(num_radars=0, seed=0, **kwargs)
     env.reset()
     return env
@@ -44,13 +45,14 @@ def test_shapes_and_dtypes(num_agents, num_envs):
     assert env.act_dim == 3
 
 
-def test_no_observation_slot_empty_on_3_uavs_is_filled_on_more():
+@pytest.mark.parametrize("world", [{}, {"share_target_distances": True}])
+def test_no_observation_slot_empty_on_3_uavs_is_filled_on_more(world):
     """A network trained on 3 UAVs only reads inputs it has seen: every entry of the observation
     that is ever non-zero on 6 or 9 UAVs is non-zero in some step on 3 (a third teammate slot was
     not, and cost the zero-shot policy on 6 UAVs half its success)."""
 
     def entries_ever_used(num_agents):
-        env = WargameEnv(num_agents=num_agents, num_envs=16, max_steps=25, seed=0)
+        env = WargameEnv(num_agents=num_agents, num_envs=16, max_steps=25, seed=0, **world)
         actions = np.random.default_rng(0).uniform(-1, 1, (25, 16, num_agents, 3))
         obs, _ = env.reset()
         used = (obs != 0).any(axis=(0, 1))
@@ -64,8 +66,9 @@ def test_no_observation_slot_empty_on_3_uavs_is_filled_on_more():
         assert not (entries_ever_used(n) & ~on_three).any(), n
 
 
-def test_obs_dim_does_not_depend_on_num_agents():
-    assert len({WargameEnv(num_agents=n).obs_dim for n in (2, 3, 6, 9, 20)}) == 1
+@pytest.mark.parametrize("world", [{}, {"share_target_distances": True}])
+def test_obs_dim_does_not_depend_on_num_agents(world):
+    assert len({WargameEnv(num_agents=n, **world).obs_dim for n in (2, 3, 6, 9, 20)}) == 1
 
 
 def test_rewards_are_shared_and_episode_truncates_at_horizon():
@@ -149,6 +152,7 @@ def test_bad_actions_raise_a_clear_error(bad, message):
      ({"beta": -2.0}, "beta must be non-negative"),
      ({"comm_range": "far"}, "comm_range must be a finite number, got 'far'"),
      ({"share_covered": 1}, "share_covered must be True or False, got 1"),
+     ({"share_target_distances": "yes"}, "share_target_distances must be True or False, got 'yes'"),
      ({"substeps": 0}, r"substeps must be an integer in \[1, 1000\]")],
 )
 def test_bad_construction_raises_a_clear_error(kwargs, message):
@@ -288,7 +292,7 @@ def test_radar_sees_high_flight_from_far_and_misses_low_flight():
     obs, info = env.place(xy=[[[0.4, 0.0]]], z=[[env.z_max]], radars=[[[0.0, 0.0]]],
                           vel=np.zeros((1, 1, 2)))
     assert info["detected"][0, 0]
-    radar_slot = 5 + (3 + env.share_covered) * env.k_targets + 4 * env.k_mates
+    radar_slot = 5 + env.target_slot_dim * env.k_targets + 4 * env.k_mates
     # dx, dy, sees me, present
     assert obs[0, 0, radar_slot : radar_slot + 4] == pytest.approx([-0.4, 0.0, 1.0, 1.0])
     obs, info = env.place(z=[[env.z_min]])
@@ -599,7 +603,7 @@ def test_targets_are_reported_every_k_steps_and_nothing_else_is_hidden():
     0, 3, 6; the rest of the observation, the rewards and the flight are the default world's, and
     info["critic_obs"] (what a centralised critic reads) is the default world's observation."""
     envs = [WargameEnv(num_agents=3, num_envs=4, seed=2, target_report_every=k) for k in (1, 3)]
-    targets = slice(5, 5 + (3 + envs[0].share_covered) * envs[0].k_targets)
+    targets = slice(5, 5 + envs[0].target_slot_dim * envs[0].k_targets)
     rest = np.ones(envs[0].obs_dim, dtype=bool)
     rest[targets] = False
     (always, _), (reported, info) = (env.reset() for env in envs)
@@ -624,7 +628,26 @@ def test_share_covered_lists_a_target_a_nearer_teammate_covers_last_and_flags_it
     targets = [[[0.0, 0.0], [0.5, 0.5], [-0.5, 0.5]]]
     obs, _ = env.place(xy=[[[0.05, 0.0], [0.12, 0.0], [-0.5, -0.6]]], targets=targets)
     slots = obs[0, :, 5:5 + 4 * env.k_targets].reshape(3, env.k_targets, 4)  # dx, dy, taken, 1
-    assert env.obs_dim == WargameEnv(share_covered=False).obs_dim + env.k_targets
+    assert env.obs_dim == quiet_env().obs_dim + env.k_targets
     assert slots[0, 0] == pytest.approx([-0.05, 0.0, 0.0, 1.0])
     assert slots[1, -1] == pytest.approx([-0.12, 0.0, 1.0, 1.0])
     assert (slots[1, :-1, 2] == 0).all() and (slots[..., 3] == 1).all()
+
+
+def test_share_target_distances_says_how_near_the_nearest_teammate_is_and_how_many_are_nearer():
+    """Each target slot of UAV i also holds min_{j != i} |p_j - g| and the count of j with
+    |p_j - g| < |p_i - g|, capped at k_mates and divided by it, here checked against a loop over
+    the UAVs, 4 UAVs and random places."""
+    env = WargameEnv(num_agents=4, num_radars=0, num_envs=3, seed=0, share_target_distances=True)
+    obs, _ = env.reset()
+    assert env.obs_dim == WargameEnv().obs_dim + 2 * env.k_targets
+    width = env.target_slot_dim  # dx, dy, taken, nearest teammate's distance, nearer ones, present
+    slots = obs[:, :, 5:5 + width * env.k_targets].reshape(3, 4, env.k_targets, width)
+    for e, i, k in itertools.product(range(3), range(4), range(env.k_targets)):
+        target = env.xy[e, i] + slots[e, i, k, :2]
+        dist = np.linalg.norm(env.xy[e] - target, axis=-1)  # every UAV's to that target
+        others = [dist[j] for j in range(4) if j != i]
+        nearer = sum(d < dist[i] for d in others)
+        assert slots[e, i, k, 3] == pytest.approx(min(others), abs=1e-5)
+        assert slots[e, i, k, 4] == pytest.approx(min(nearer, env.k_mates) / env.k_mates)
+    assert (slots[..., 4] == 1).any() and (slots[..., 4] == 0).any()

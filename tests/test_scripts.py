@@ -122,12 +122,13 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
 
 
 def test_a_checkpoint_older_than_the_world_options_evaluates_on_its_world(algorithm, tmp_path):
-    """A model.pt written before reward, share_covered and target_report_every existed was
-    trained on Eq. (10) without shared covering: --eval-only takes that world, not today's."""
+    """A model.pt written before the world's options (reward, share_covered,
+    share_target_distances, target_report_every) existed was trained on Eq. (10) without shared
+    covering: --eval-only takes that world, not today's."""
     trained = tmp_path / "trained"
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process(algorithm, *TINY, "--reward", "eq10", "--no-share-covered",
-                              "--output-dir", str(trained)) == 0
+                              "--no-share-target-distances", "--output-dir", str(trained)) == 0
     run_dir = only_run_dir(trained)
     checkpoint = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
     for name in training_run.WORLD_BEFORE_ITS_OPTIONS:
@@ -151,7 +152,9 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
                                 str(trained))
     args, filled = found["args"], found["buffer_filled"]
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
-    slots = slice(5, 5 + (3 + args.share_covered) * WargameEnv().k_targets)  # the target slots
+    world = WargameEnv(share_covered=args.share_covered,
+                       share_target_distances=args.share_target_distances)
+    slots = slice(5, 5 + world.target_slot_dim * world.k_targets)  # the target slots
     seen, full = (found["buffer"][key][:filled] for key in ("obs", "critic_obs"))
     reported = step_in_episode % 4 == 0
     assert (seen[~reported][..., slots] == 0).all()
@@ -172,13 +175,16 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
     assert scores[0] == trained_score != scores[1]
 
 
-@pytest.mark.parametrize("flags, shared", [([], True), (["--no-share-covered"], False)])
-def test_share_covered_sets_the_width_of_the_stored_observations(algorithm, flags, shared,
-                                                                 tmp_path):
+@pytest.mark.parametrize("flags, world", [
+    ([], {}), (["--no-share-covered"], {"share_covered": False}),
+    (["--share-target-distances"], {"share_target_distances": True})])
+def test_the_world_flags_set_the_width_of_the_stored_observations(algorithm, flags, world,
+                                                                  tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         found = run_for_globals(algorithm, *TINY, *flags, "--output-dir", str(tmp_path))
-    assert found["buffer"]["obs"].shape[-1] == WargameEnv(share_covered=shared).obs_dim
-    assert read_json(os.path.join(only_run_dir(tmp_path), "args.json"))["share_covered"] is shared
+    assert found["buffer"]["obs"].shape[-1] == WargameEnv(**world).obs_dim
+    saved = read_json(os.path.join(only_run_dir(tmp_path), "args.json"))
+    assert {name: saved[name] for name in world} == world
 
 
 @pytest.mark.parametrize("script", [a for a in ALGORITHMS if a.startswith("graph")])
@@ -748,7 +754,8 @@ def test_every_network_fits_at_the_limits_of_its_args(algorithm):
     critic with their targets, gradients and Adam's two moments fit in 6 GiB: counted on torch's
     meta device, which allocates nothing."""
     found = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")
-    n, width, obs_dim = training_run.LIMITS["num_agents"], training_run.LIMITS["hidden_dim"], 33
+    n, width = training_run.LIMITS["num_agents"], training_run.LIMITS["hidden_dim"]
+    obs_dim = WargameEnv(share_target_distances=True).obs_dim  # the widest world
     sizes = {"maddpg": (n, obs_dim, 3, width), "rmaddpg": (n, obs_dim, 3, width),
              "graph_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"]),
              "graph_transformer_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"],
