@@ -126,6 +126,8 @@ def main(argv=None):
     if args.planner_probe:
         print(planners.planner_table())
         return 0
+    if not (args.report_only or args.re_evaluate):  # a run of yesterday's defaults runs again
+        sweep.set_aside_stale(args, plan)
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
     if args.print_sbatch or args.print_commands:

@@ -15,6 +15,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+import time
 
 from tqdm import tqdm
 
@@ -169,6 +170,20 @@ def trained_apart(args, recorded, variant, num_agents):
         own |= flag_fields(QUICK)
     return [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
             for k, v in today.items() if k not in own and recorded.get(k) != v]
+
+
+def set_aside_stale(args, plan):
+    """Move each finished run of the plan on this machine that trained with other Args than its
+    row's today (trained_apart) to <run folder>.stale-<time>, said in one sentence: its run then
+    runs again, and nothing reads it as today's, while the old run stays on disk."""
+    for p in plan:
+        folder = finished(run_folder(args, *p))
+        apart = folder and trained_apart(args, read_json(os.path.join(folder, "args.json")), *p[:2])
+        if apart:
+            aside = f"{run_folder(args, *p)}.stale-{time.strftime('%Y%m%d-%H%M%S')}"
+            os.replace(run_folder(args, *p), aside)
+            print(f"{folder} trained with other arguments than its row's today "
+                  f"({', '.join(apart)}): moved to {aside}, its run runs again", file=sys.stderr)
 
 
 def flag_fields(flags):

@@ -250,6 +250,28 @@ def test_a_record_of_other_arguments_is_reported_and_its_run_runs_again(field, a
     assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
 
 
+def test_a_run_on_this_machine_of_other_arguments_is_set_aside_and_runs_again(quick, tmp_path):
+    """A finished run folder whose args.json is not its row's today (trained before a default
+    changed) is moved beside its folder, said once, and counts as not finished, so its run runs
+    again; the runs of today's arguments stay."""
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    (args_path,) = (tmp_path / "runs" / "maddpg__n3__s1").glob("*/args.json")
+    saved = json.loads(args_path.read_text())
+    del saved["policy_delay"]
+    args_path.write_text(json.dumps(saved))
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr):
+        sweep.set_aside_stale(benchmark.parse_args(["--quick", "--output-dir", str(tmp_path)]),
+                              [(row, 3, 1) for row in ROWS])
+    assert "trained with other arguments than its row's today (no policy_delay against 2): " \
+           "moved to" in stderr.getvalue() and stderr.getvalue().count("\n") == 1
+    assert not rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    (aside,) = (tmp_path / "runs").glob("maddpg__n3__s1.stale-*")
+    assert rows.finished(str(aside))
+    assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
+
+
 def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
     """One bad line of results/runs.json (a merge gone wrong, a truncated copy): the sweep says
     which line, counts that run as not recorded, runs it, and writes the records whole again."""
