@@ -36,8 +36,8 @@ teammate covers and lists such targets last, so a UAV sees the targets left.
 With `share_target_distances=True` (Fair-MARL's occupancy idea) each slot also
 holds the nearest teammate's distance to that target and how many teammates are
 nearer to it than this UAV (capped at what 3 UAVs can count), as teammates would
-broadcast them: a UAV can tell which target a teammate will take before it
-arrives. No UAV is told a target of its own.
+broadcast them: a UAV can tell which targets a teammate is nearer to before it
+arrives there. No UAV is told a target of its own.
 With `target_report_every=k` the targets reach the observations only every k
 steps (a reconnaissance update): a UAV must remember them; `info["critic_obs"]`
 is each UAV's observation with its target slots filled at every step, what the
@@ -395,7 +395,8 @@ class WargameEnv:
         own = np.concatenate([self.xy / self.arena_half, m["height"][..., None],
                               self.vel / self.max_speed], axis=-1)
         dist = m["target_dist"]  # [E, uav, target]
-        nearer = dist[:, None] < dist[:, :, None]  # [E, i, j, target]: j is nearer to it than i
+        if self.share_covered or self.share_target_distances:  # O(N^3): only where it is read
+            nearer = dist[:, None] < dist[:, :, None]  # [E, i, j, target]: j nearer to it than i
         slot, order_by = [m["to_target"]], dist
         if self.share_covered:  # targets a nearer teammate covers go last, flagged
             taken = ((dist < self.goal_radius)[:, None] & nearer).any(axis=2)  # [E, i, target]
