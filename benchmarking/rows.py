@@ -181,22 +181,32 @@ def starts_from(args, variant, num_agents, seed):
     return model_of(run_folder(args, variant, 3, seed)) or ""
 
 
+def plan_flags(args, variant, num_agents):
+    """The flags the plan adds to a row's own for its run on N UAVs, the checkpoint aside: at scale
+    the curriculum (a graph row) or 3 / N of the episodes; --quick's budget."""
+    script, _ = VARIANTS[variant]
+    flags = []
+    if num_agents != 3 and curriculum(variant):
+        flags = CURRICULUM
+    elif num_agents != 3:
+        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
+        # not much longer
+        episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
+        flags = ["--total-episodes", str(episodes)]
+    return [*flags, *(QUICK if args.quick else [])]
+
+
 def command(args, variant, num_agents, seed, python=sys.executable):
     """The run's command line; call it once starts_from() is not ""."""
     script, flags = VARIANTS[variant]
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
     checkpoint = starts_from(args, variant, num_agents, seed)
-    if checkpoint:
-        flags = [*flags, "--init-from", checkpoint, *CURRICULUM]
-    elif num_agents != 3:
-        # 3 / N of the episodes: a step of N UAVs costs N / 3 times one of 3 or more, so a run is
-        # not much longer
-        episodes = script_defaults(script, "total_episodes")["total_episodes"] * 3 // num_agents
-        flags = [*flags, "--total-episodes", str(episodes)]
-    return [python, script_path(script), *flags, "--num-agents", str(num_agents), "--seed",
-            str(seed), "--exp-name", slug(variant), "--output-dir",
-            run_folder(args, variant, num_agents, seed), *(QUICK if args.quick else [])]
+    return [python, script_path(script), *flags, *(["--init-from", checkpoint] if checkpoint
+                                                   else []),
+            "--num-agents", str(num_agents), "--seed", str(seed), "--exp-name", slug(variant),
+            "--output-dir", run_folder(args, variant, num_agents, seed),
+            *plan_flags(args, variant, num_agents)]
 
 
 def script_path(script):
@@ -215,14 +225,15 @@ def script_defaults(script, *names):
 
 
 @functools.cache
-def training_args(variant):
-    """The Args a row trains with on 3 UAVs, as its script's own parse_args reads its flags (the
-    evaluation's fields and the run's name left out)."""
+def training_args(variant, more_flags=()):
+    """The Args a row trains with, on 3 UAVs or with the plan's flags for a run (plan_flags), as its
+    script's own parse_args reads them (the evaluation's fields and the run's name left out)."""
     script, flags = VARIANTS[variant]
     path = os.path.join(ROOT, f"{script}.py")
     found = runpy.run_path(path, run_name=script)
     values = dataclasses.asdict(training_run.parse_args(
-        path, found["Args"], found["SIZE_AGNOSTIC"], found["NETWORK_ARGS"], flags))
+        path, found["Args"], found["SIZE_AGNOSTIC"], found["NETWORK_ARGS"],
+        [*flags, *more_flags]))
     return {k: v for k, v in values.items() if k != "exp_name" and not k.startswith("eval_")}
 
 

@@ -20,7 +20,7 @@ import time
 from tqdm import tqdm
 
 from benchmarking import fail
-from benchmarking.rows import (CURRICULUM, QUICK, VARIANTS, command, finished, run_folder,
+from benchmarking.rows import (VARIANTS, command, curriculum, finished, plan_flags, run_folder,
                                script_path, starts_from, training_args)
 from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
                           write_json, write_text)
@@ -140,7 +140,7 @@ def restore_records(args, plan):
         record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
             continue
-        apart = trained_apart(args, record["args"], p[0], p[1])
+        apart = trained_apart(args, record["args"], *p)
         if apart:
             print(f"{records_path(args)}: {name} trained with other arguments than its row's "
                   f"today ({', '.join(apart)}): its run runs again", file=sys.stderr)
@@ -157,19 +157,24 @@ def restore_records(args, plan):
         os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
 
 
-def trained_apart(args, recorded, variant, num_agents):
-    """The Args a recorded run trained with that its row's run would not train with today, as
+def trained_apart(args, recorded, variant, num_agents, seed):
+    """The Args a recorded run trained with that its run of the plan would not train with today, as
     `name then against now`: a record made before a default changed, or on another world (a record
-    older than a world option: the world before it), runs again. The fields a run of the plan sets
-    itself (its seed, N, the curriculum's or --quick's budget) are not compared."""
-    recorded, today = WORLD_BEFORE_ITS_OPTIONS | recorded, training_args(variant)
+    older than a world option: the world before it), runs again; so does a run at scale that
+    started from another 3-UAV run than its seed's finished one. Only what says which run it is
+    (its seed, N, where it writes) and how it ran (threads, device, GIF) is not compared."""
+    recorded = WORLD_BEFORE_ITS_OPTIONS | recorded
+    today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
     own = {*RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
-    if num_agents != 3:
-        own |= {"total_episodes", *flag_fields(CURRICULUM)}
-    if args.quick:
-        own |= flag_fields(QUICK)
-    return [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
-            for k, v in today.items() if k not in own and recorded.get(k) != v]
+    apart = [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
+             for k, v in today.items() if k not in own and recorded.get(k) != v]
+    if num_agents != 3 and curriculum(variant):
+        parent = finished(run_folder(args, variant, 3, seed))  # trained here, or restored
+        started = os.path.basename(os.path.dirname(recorded.get("init_from") or ""))
+        if parent is None or started != os.path.basename(parent):
+            apart.append(f"init_from {recorded.get('init_from') or 'none'} against "
+                         f"{os.path.join(parent, 'model.pt') if parent else 'its 3-UAV run'}")
+    return apart
 
 
 def set_aside_stale(args, plan):
@@ -178,17 +183,12 @@ def set_aside_stale(args, plan):
     runs again, and nothing reads it as today's, while the old run stays on disk."""
     for p in plan:
         folder = finished(run_folder(args, *p))
-        apart = folder and trained_apart(args, read_json(os.path.join(folder, "args.json")), *p[:2])
+        apart = folder and trained_apart(args, read_json(os.path.join(folder, "args.json")), *p)
         if apart:
             aside = f"{run_folder(args, *p)}.stale-{time.strftime('%Y%m%d-%H%M%S')}"
             os.replace(run_folder(args, *p), aside)
             print(f"{folder} trained with other arguments than its row's today "
                   f"({', '.join(apart)}): moved to {aside}, its run runs again", file=sys.stderr)
-
-
-def flag_fields(flags):
-    """The Args fields that a list of flags sets: --max-steps 50 sets max_steps."""
-    return {f[2:].replace("-", "_") for f in flags if f.startswith("--")}
 
 
 # ---------------------------------------------------------------------- running

@@ -272,6 +272,28 @@ def test_a_run_on_this_machine_of_other_arguments_is_set_aside_and_runs_again(qu
     assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
 
 
+def test_a_run_at_scale_is_compared_with_its_run_of_the_plan_and_its_3_uav_run(quick):
+    """A run on 6 UAVs is today's only with the Args its command line gives today (MADDPG's 3 / N
+    of today's episodes and today's policy delay; a graph row's curriculum) and, for a graph row,
+    only when it started from its seed's finished 3-UAV run, not from one that ran again since."""
+    out, _, _ = quick
+    args = benchmark.parse_args(["--quick", "--output-dir", str(out)])
+    today = rows.training_args("MADDPG", tuple(rows.plan_flags(args, "MADDPG", 6)))
+    assert sweep.trained_apart(args, today, "MADDPG", 6, 1) == []
+    before = {k: v for k, v in today.items() if k != "policy_delay"} | {"buffer_size": 1000}
+    assert sweep.trained_apart(args, before, "MADDPG", 6, 1) == [
+        f"buffer_size 1000 against {today['buffer_size']}", "no policy_delay against 2"]
+    row = "GT on critic and actor"
+    three = rows.finished(str(out / "runs" / f"{rows.slug(row)}__n3__s1"))
+    stage = rows.training_args(row, tuple(rows.plan_flags(args, row, 6)))
+    assert stage["policy_delay"] == 1 and stage["max_steps"] == 50
+    stage |= {"init_from": os.path.join(three, "model.pt")}
+    assert sweep.trained_apart(args, stage, row, 6, 1) == []
+    other = os.path.join(os.path.dirname(three), "gt__1__1", "model.pt")
+    assert sweep.trained_apart(args, stage | {"init_from": other}, row, 6, 1) == [
+        f"init_from {other} against {os.path.join(three, 'model.pt')}"]
+
+
 def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
     """One bad line of results/runs.json (a merge gone wrong, a truncated copy): the sweep says
     which line, counts that run as not recorded, runs it, and writes the records whole again."""
