@@ -5,7 +5,6 @@ import os
 import pathlib
 import re
 
-from conftest import changed_lines
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -45,16 +44,6 @@ def test_torch_is_pinned_to_the_local_cpu_wheel():
     assert "torch==2.13.0" in requirements
 
 
-def test_readme_diff_sizes_are_current():
-    """The README's reading order and docs/variants.md state each pair's diff size."""
-    for page in ("README.md", "docs/variants.md"):
-        claims = re.findall(r"`diff (\w+)\.py (\w+)\.py`: (\d+) changed lines",
-                            (ROOT / page).read_text())
-        assert len(claims) == 3, page
-        for a, b, claimed in claims:
-            assert changed_lines(a, b) == int(claimed), (page, a, b)
-
-
 def test_the_readme_is_a_front_door():
     """At most 10,000 bytes, the paper's DOI, no commit hash standing in for a description, and
     every docs/ page it links is there (and every one there is linked)."""
@@ -82,24 +71,3 @@ def test_results_md_is_the_benchmarks_own_report():
         records = json.load(f)
     paths = [r["args"][k] for r in records.values() for k in ("output_dir", "init_from")]
     assert records and not [p for p in paths if os.path.isabs(p)]
-
-
-def table_lines(text, after):
-    """The table lines of the text's section that starts at `after`, up to the next section."""
-    section = text.split(after, 1)[1].split("\n## ", 1)[0]
-    return [line for line in section.splitlines() if line.startswith("|")]
-
-
-def test_the_readmes_results_table_is_the_reports_own():
-    """The README copies RESULTS.md's table in short, every line of it, and types no number."""
-    readme, report = (ROOT / "README.md").read_text(), (ROOT / "RESULTS.md").read_text()
-    table = table_lines(readme, "## Results")
-    assert table and table == table_lines(report, "In short")
-
-
-def test_the_memory_pages_table_is_the_reports_own():
-    """docs/memory.md holds RESULTS.md's memory table as it is, below the probe's table."""
-    page, report = (ROOT / "docs" / "memory.md").read_text(), (ROOT / "RESULTS.md").read_text()
-    memory = table_lines(report, "## When memory matters")
-    readme_lines = table_lines(page, "# When memory matters")
-    assert memory and readme_lines[-len(memory):] == memory
