@@ -87,10 +87,11 @@ REWARDS = ("eq10", "coverage", "matching")
 """the reward's forms: Eq. (10) as the paper prints it, one that pays for covering a target, and
 that one with each target's distance read to the UAV the optimal matching gives it"""
 EXACT_ASSIGNMENT_MAX_AGENTS = 6
-"""the oracle matches UAVs to targets by trying all N! permutations up to this N, greedily beyond"""
+"""the oracle matches UAVs to targets by trying all N! permutations up to this N; beyond, greedily,
+then improved by pairwise swaps (a local optimum)"""
 MAX_COPIES = 4096
 """the most copies of the world one Space holds: a reset rebuilds the Space, whose cost grows with
-the square of the copies (2,000 copies: 0.8 s, 4,000: 2.9 s, 20,000: 320 s)"""
+the square of the copies (docs/world.md)"""
 MAX_AGENTS = 64
 """the most UAVs (and targets) a world holds: the observations and the oracle's matching grow
 with N^2, a transformer critic's rows with N^3"""
