@@ -12,8 +12,8 @@ import shutil
 import numpy as np
 
 from benchmarking.claims import check_claims
-from benchmarking.rows import (CURRICULUM, MEMORY_WORLD, TABLE_1, evaluation_budget, finished,
-                               run_folder)
+from benchmarking.rows import (CURRICULUM, FAR_NUM_AGENTS, MEMORY_WORLD, TABLE_1,
+                               evaluation_budget, finished, run_folder)
 from benchmarking.tables import read_progress, short_table
 from training_run import write_text
 
@@ -70,6 +70,7 @@ def write_results(args, plan, text, memory_text, argv):
             for t in times]
     episodes, horizon = evaluation_budget(args)
     stage = " ".join(CURRICULUM[:CURRICULUM.index("--eval-num-agents")])  # its training flags
+    far = ", ".join(map(str, FAR_NUM_AGENTS))
     paper = "\n".join(f"| {row} | {reward} | {steps} | {ms} |"
                       for row, (reward, steps, ms) in PAPER_TABLE_1.items())
     kept = "## Reading\n\nNot written yet for this sweep.\n"
@@ -92,7 +93,8 @@ reward is shared, so the three "return per agent" figures are the same team retu
 are over the episodes that covered every target, followed by the fraction of episodes that did. At
 N = 6 and 9, MADDPG and RMADDPG trained on N from scratch; a graph row's "3 → 6 UAVs" is its
 network trained on 3 UAVs, then on 6 ({stage}), and "zero-shot" its network
-trained on 3 run as it is. The score is `(R - R_random) / (R_oracle - R_random)` against the
+trained on 3 run as it is; at N = {far}, its 6-UAV network runs as it is. The score is
+`(R - R_random) / (R_oracle - R_random)` against the
 baselines at that N.{scale_note}
 
 ## Table 1 on this world

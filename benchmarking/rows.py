@@ -42,8 +42,10 @@ VARIANTS |= MEMORY_ROWS
 GRAPH_SCRIPTS = ("graph_maddpg", "graph_transformer_maddpg")
 """the scripts whose networks act for any N: at scale their rows run the curriculum"""
 CURRICULUM_NUM_AGENTS = 6
+FAR_NUM_AGENTS = (12, 15, 20)
+"""where a graph row's 6-UAV network is evaluated as it is, beyond the paper's 9 (docs/scale.md)"""
 CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05 --policy-delay 1"
-              " --eval-num-agents 3 9").split()
+              f" --eval-num-agents 3 9 {' '.join(map(str, FAR_NUM_AGENTS))}").split()
 """a graph row at scale (docs/scale.md): on 6 UAVs from its 3-UAV run, in episodes of 50
 steps, with little noise, the actor stepped every round"""
 QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"

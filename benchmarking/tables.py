@@ -7,8 +7,8 @@ import os
 import numpy as np
 
 import env_wargame
-from benchmarking.rows import (CURRICULUM_NUM_AGENTS, MEMORY_PAIRS, MEMORY_WORLD, curriculum,
-                               evaluation_budget, finished, run_folder)
+from benchmarking.rows import (CURRICULUM_NUM_AGENTS, FAR_NUM_AGENTS, MEMORY_PAIRS, MEMORY_WORLD,
+                               curriculum, evaluation_budget, finished, run_folder)
 from benchmarking.sweep import read_json
 
 
@@ -91,13 +91,29 @@ def end_cell(evaluations):
     return "-" if not gaps or None in gaps else f"{mean_std(gaps, 3)}, {mean_std(speeds, 3)}"
 
 
+def far_cell(args, variant, seeds, mean=False):
+    """Score (success) at N = 12, 15 and 20 of a graph row's 6-UAV network as it is: mean ± std
+    over seeds, or their means alone."""
+    def cell(evaluations, key, digits):
+        values = [e[key] for e in evaluations]
+        return f"{np.mean(values):.{digits}f}" if mean else mean_std(values, digits)
+
+    trained = [evaluations_at(args, variant, n, seeds)[0] for n in FAR_NUM_AGENTS]
+    if not curriculum(variant) or not all(trained):
+        return "-"
+    return " / ".join(f"{cell(e, 'normalized_score', 2)} ({cell(e, 'success_rate', 2)})"
+                      for e in trained)
+
+
 def table(args, variants, seeds):
     """Every row's cells, mean ± std over seeds, then the oracle and the random policy."""
+    far = " / ".join(map(str, FAR_NUM_AGENTS))
     head = ("| row | return per agent 1 / 2 / 3 (N = 3) | steps to goal (success), N = 3 | "
-            "N = 6: steps, score, targets covered | N = 9: the same | score (N = 3) | "
+            "N = 6: steps, score, targets covered | N = 9: the same | "
+            f"N = {far}: score (success), the 6-UAV network as it is | score (N = 3) | "
             "at the end, N = 3: target gap, speed | decision ms | training s | "
             "env-steps/s |")
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     for variant in variants:
         at_three = load_runs(args, variant, 3, seeds)
         evaluations = [e for e, _ in at_three]
@@ -109,7 +125,8 @@ def table(args, variants, seeds):
             parts = [steps_cell(trained, score=True) + trained_label(variant)] if trained else []
             parts += [steps_cell(zero_shot, score=True) + " zero-shot"] if zero_shot else []
             cells.append("; ".join(parts) or "-")
-        cells += [mean_std([e["normalized_score"] for e in evaluations], 3),
+        cells += [far_cell(args, variant, seeds),
+                  mean_std([e["normalized_score"] for e in evaluations], 3),
                   end_cell(evaluations),
                   mean_std([e["decision_ms"] for e in evaluations], 3),
                   mean_std([float(row["wall_time"]) for _, row in at_three], 0),
@@ -120,7 +137,9 @@ def table(args, variants, seeds):
         returns = " / ".join(f"{r:.1f}" for r in base[3]["return_per_agent"])
         steps = [steps_cell([base[n]]) for n in (3, 6, 9)]
         score = 1.0 if name == "oracle" else 0.0  # the two ends of the normalised scale
-        lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {score:.3f} | "
+        far = " / ".join(f"{score:.2f} ({baseline(args, name, n)['success_rate']:.2f})"
+                         for n in FAR_NUM_AGENTS)
+        lines.append(f"| {name} | {returns} | {' | '.join(steps)} | {far} | {score:.3f} | "
                      f"{end_cell([base[3]])} | - | - | - |")
     return "\n".join(lines)
 
@@ -135,8 +154,9 @@ def short_table(args, variants, seeds):
                           if e else "-" for e in evaluations)
 
     lines = ["| row | seeds | score, N = 3 | success | steps to goal | N = 6: score (success), "
-             "trained on more / zero-shot | N = 9: the same | training s | curve flattens by |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "trained on more / zero-shot | N = 9: the same | N = "
+             f"{' / '.join(map(str, FAR_NUM_AGENTS))}: the 6-UAV network | training s | "
+             "curve flattens by |", "|" + "---|" * 10]
     for variant in variants:
         runs = load_runs(args, variant, 3, seeds)
         evaluations = [e for e, _ in runs]
@@ -144,13 +164,17 @@ def short_table(args, variants, seeds):
         cells = [variant, str(len(runs)), mean(evaluations, "normalized_score", 3),
                  mean(evaluations, "success_rate", 2), f"{np.mean(steps):.1f}" if steps else "-",
                  *(at_scale(evaluations_at(args, variant, n, seeds)) for n in (6, 9)),
+                 far_cell(args, variant, seeds, mean=True),
                  f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-",
                  flattening_cell(args, variant, seeds)]
         lines.append("| " + " | ".join(cells) + " |")
     oracle = [baseline(args, "oracle", n) for n in (3, 6, 9)]
     steps, success = f"{oracle[0]['steps_to_goal_mean']:.1f}", f"{oracle[0]['success_rate']:.2f}"
     scale = [f"1.00 ({b['success_rate']:.2f})" for b in oracle[1:]]  # its score is 1 by definition
-    lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | - | - |")
+    far = " / ".join(f"1.00 ({baseline(args, 'oracle', n)['success_rate']:.2f})"
+                     for n in FAR_NUM_AGENTS)
+    lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | {far} "
+                 "| - | - |")
     return "\n".join(lines)
 
 

@@ -7,6 +7,7 @@ import io
 import json
 import os
 import platform
+import re
 import runpy
 import shlex
 import shutil
@@ -187,10 +188,12 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
         trained = json.load(f)
     assert trained["init_from"] == os.path.join(rows.finished(str(three)), "model.pt")
     assert trained["num_agents"] == 6 and trained["noise_start"] == 0.05
-    assert trained["eval_num_agents"] == [3, 9]
+    assert trained["eval_num_agents"] == [3, 9, *rows.FAR_NUM_AGENTS]
     line = next(line for line in printed.splitlines() if line.startswith(f"| {row} |"))
-    at_nine = line.split(" | ")[4]
+    at_nine, far = line.split(" | ")[4:6]
     assert "(3 → 6 UAVs); " in at_nine and at_nine.endswith("zero-shot")
+    # the stage's network on 12, 15 and 20: score (success) each
+    assert re.fullmatch(r"(-?\d\.\d\d \(\d\.\d\d\)( / )?){3}", far)
 
 
 @pytest.mark.parametrize("flags, message", [
