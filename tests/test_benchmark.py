@@ -170,7 +170,8 @@ def test_seeds_at_scale_trains_only_the_first_seeds_on_more_uavs(tmp_path):
 
 def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path):
     """The README's curriculum: it waits for the 3-UAV run of its seed, starts from its model.pt,
-    and its evaluation on 9 UAVs fills the N = 9 column beside the zero-shot one."""
+    its evaluation on 9 UAVs fills the N = 9 column beside the zero-shot one, and a fresh clone
+    restores both from the records."""
     out, _, _ = quick
     row, counts = "GT on critic and actor", ["--num-agents", "3", "6", "9"]
     stdout, stderr = io.StringIO(), io.StringIO()
@@ -194,6 +195,16 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     assert "(3 → 6 UAVs); " in at_nine and at_nine.endswith("zero-shot")
     # the stage's network on 12, 15 and 20: score (success) each
     assert re.fullmatch(r"(-?\d\.\d\d \(\d\.\d\d\)( / )?){3}", far)
+    # recorded, both are restored on a fresh clone as today's: the stage started from the 3-UAV
+    # run recorded beside it
+    assert run_sweep(tmp_path, *counts, "--results", str(tmp_path / "RESULTS.md"),
+                     variants=[row])[0] == 0
+    fresh = tmp_path / "fresh"
+    (fresh / "results").mkdir(parents=True)
+    shutil.copy(tmp_path / "results" / sweep.RECORDS, fresh / "results")
+    code, printed = run_sweep(fresh, *counts, "--results", str(fresh / "RESULTS.md"),
+                              variants=[row])
+    assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
 
 
 @pytest.mark.parametrize("flags, message", [
