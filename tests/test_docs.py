@@ -2,16 +2,23 @@
 results/runs.json, the probes' printed tables and the diffs' sizes. A new sweep or a changed
 script fails here, with the text to write, until the page says it."""
 
+import contextlib
 import functools
+import io
 import json
 import re
+import shlex
 
 import pytest
 
+import benchmark
 import env_wargame
-from benchmarking import memory, planners, rows, tables
+from benchmarking import memory, planners, rows, sweep, tables
 from conftest import ROOT, changed_lines
 
+OLDER_BUDGETS = "of the budgets before today's"
+"""what the pages that read the records say while some record trained with other Args than its
+row's today"""
 DIFFS = [("maddpg", "rmaddpg"), ("maddpg", "graph_maddpg"),
          ("graph_maddpg", "graph_transformer_maddpg")]
 """the three lessons of the README's reading order"""
@@ -169,3 +176,21 @@ def test_the_scale_pages_planner_table_is_the_probes():
     after = page("docs/scale.md").split("`python benchmark.py --planner-probe`", 1)[1]
     written = cells(re.search(r"\n(\|.*\|\n)+", after).group(0).strip().splitlines())
     assert {row: {k: written[row][k] for k in cell} for row, cell in printed.items()} == printed
+
+
+def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(tmp_path):
+    """Restored as a fresh clone restores them, for the README's sweep: a record that trained with
+    other Args than its row's today is left out (sweep.trained_apart). The README and the lab
+    sheet, which read the records, say so while one is, and stop saying it once none is."""
+    command = re.search(r"```bash\npython benchmark\.py ([^\n]*--results RESULTS\.md)\n```",
+                        page("README.md")).group(1)
+    args = benchmark.parse_args([*shlex.split(command.replace("RESULTS.md",
+                                                              str(ROOT / "RESULTS.md"))),
+                                 "--output-dir", str(tmp_path)])
+    plan = rows.plan(args.variants, args.seeds, args.num_agents, args.seeds_at_scale)
+    with contextlib.redirect_stderr(io.StringIO()):
+        sweep.restore_records(args, plan)
+    recorded = [p for p in plan if f"{rows.slug(p[0])}__n{p[1]}__s{p[2]}" in records()]
+    apart = [p for p in recorded if not rows.finished(rows.run_folder(args, *p))]
+    for name in ("README.md", "docs/exercises.md"):
+        assert (OLDER_BUDGETS in " ".join(page(name).split())) == bool(apart), (name, apart[:3])
