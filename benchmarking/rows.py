@@ -204,11 +204,10 @@ def command(args, variant, num_agents, seed, python=sys.executable):
     if num_agents != 3:  # zero-shot columns come from the runs trained on 3 UAVs
         flags = [f for f in flags if f not in ZERO_SHOT]
     checkpoint = starts_from(args, variant, num_agents, seed)
-    return [python, script_path(script), *flags, *(["--init-from", checkpoint] if checkpoint
-                                                   else []),
-            "--num-agents", str(num_agents), "--seed", str(seed), "--exp-name", slug(variant),
-            "--output-dir", run_folder(args, variant, num_agents, seed),
-            *plan_flags(args, variant, num_agents)]
+    start = ["--init-from", checkpoint] if checkpoint else []
+    return [python, script_path(script), *flags, *start, "--num-agents", str(num_agents),
+            "--seed", str(seed), "--exp-name", slug(variant), "--output-dir",
+            run_folder(args, variant, num_agents, seed), *plan_flags(args, variant, num_agents)]
 
 
 def script_path(script):
