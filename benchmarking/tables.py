@@ -91,18 +91,16 @@ def end_cell(evaluations):
     return "-" if not gaps or None in gaps else f"{mean_std(gaps, 3)}, {mean_std(speeds, 3)}"
 
 
-def far_cell(args, variant, seeds, mean=False):
-    """Score (success) at N = 12, 15 and 20 of a graph row's 6-UAV network as it is: mean ± std
-    over seeds, or their means alone."""
-    def cell(evaluations, key, digits):
-        values = [e[key] for e in evaluations]
-        return f"{np.mean(values):.{digits}f}" if mean else mean_std(values, digits)
-
+def far_cell(args, variant, seeds, short=False):
+    """At N = 12, 15 and 20, a graph row's 6-UAV network as it is: score (success), mean ± std over
+    seeds, or (short) the mean success alone."""
     trained = [evaluations_at(args, variant, n, seeds)[0] for n in FAR_NUM_AGENTS]
     if not curriculum(variant) or not all(trained):
         return "-"
-    return " / ".join(f"{cell(e, 'normalized_score', 2)} ({cell(e, 'success_rate', 2)})"
-                      for e in trained)
+    if short:
+        return " / ".join(f"{np.mean([e['success_rate'] for e in at]):.2f}" for at in trained)
+    return " / ".join(f"{mean_std([e['normalized_score'] for e in at], 2)} "
+                      f"({mean_std([e['success_rate'] for e in at], 2)})" for at in trained)
 
 
 def table(args, variants, seeds):
@@ -155,7 +153,7 @@ def short_table(args, variants, seeds):
 
     lines = ["| row | seeds | score, N = 3 | success | steps to goal | N = 6: score (success), "
              "trained on more / zero-shot | N = 9: the same | N = "
-             f"{' / '.join(map(str, FAR_NUM_AGENTS))}: the 6-UAV network | training s | "
+             f"{' / '.join(map(str, FAR_NUM_AGENTS))}: success, the 6-UAV network | training s | "
              "curve flattens by |", "|" + "---|" * 10]
     for variant in variants:
         runs = load_runs(args, variant, 3, seeds)
@@ -164,15 +162,14 @@ def short_table(args, variants, seeds):
         cells = [variant, str(len(runs)), mean(evaluations, "normalized_score", 3),
                  mean(evaluations, "success_rate", 2), f"{np.mean(steps):.1f}" if steps else "-",
                  *(at_scale(evaluations_at(args, variant, n, seeds)) for n in (6, 9)),
-                 far_cell(args, variant, seeds, mean=True),
+                 far_cell(args, variant, seeds, short=True),
                  f"{np.mean([float(row['wall_time']) for _, row in runs]):,.0f}" if runs else "-",
                  flattening_cell(args, variant, seeds)]
         lines.append("| " + " | ".join(cells) + " |")
     oracle = [baseline(args, "oracle", n) for n in (3, 6, 9)]
     steps, success = f"{oracle[0]['steps_to_goal_mean']:.1f}", f"{oracle[0]['success_rate']:.2f}"
     scale = [f"1.00 ({b['success_rate']:.2f})" for b in oracle[1:]]  # its score is 1 by definition
-    far = " / ".join(f"1.00 ({baseline(args, 'oracle', n)['success_rate']:.2f})"
-                     for n in FAR_NUM_AGENTS)
+    far = " / ".join(f"{baseline(args, 'oracle', n)['success_rate']:.2f}" for n in FAR_NUM_AGENTS)
     lines.append(f"| oracle | - | 1.000 | {success} | {steps} | {scale[0]} | {scale[1]} | {far} "
                  "| - | - |")
     return "\n".join(lines)
@@ -184,8 +181,11 @@ def flattening_cell(args, variant, seeds):
     curves = [read_progress(folder) for folder in folders if folder]
     if not curves:
         return "-"
-    each = " / ".join(f"{flattens_by(rows):,}" for rows in curves)
-    return f"{each} of {int(float(curves[0][-1]['episode'])):,}"
+    def episodes(n):
+        return f"{n / 1000:.0f}k" if n >= 1000 else str(n)
+
+    each = " / ".join(episodes(flattens_by(rows)) for rows in curves)
+    return f"{each} of {episodes(int(float(curves[0][-1]['episode'])))}"
 
 
 def memory_table(args, seeds):
