@@ -70,9 +70,14 @@ def slug(variant):
     return variant.lower().replace(",", "").replace(" ", "_")
 
 
+def run_name(variant, num_agents, seed):
+    """One run of the plan's name: its folder's, and its record's in results/runs.json."""
+    return f"{slug(variant)}__n{num_agents}__s{seed}"
+
+
 def run_folder(args, variant, num_agents, seed):
     """The folder of one run of the plan; the script makes its own run folder inside it."""
-    return os.path.join(args.output_dir, "runs", f"{slug(variant)}__n{num_agents}__s{seed}")
+    return os.path.join(args.output_dir, "runs", run_name(variant, num_agents, seed))
 
 
 EVAL_FIELDS = {"num_agents", "team_return", "normalized_score", "success_rate",

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from benchmarking import fail
 from benchmarking.rows import (VARIANTS, command, curriculum, finished, plan_flags, run_folder,
-                               script_path, starts_from, training_args)
+                               run_name, script_path, starts_from, training_args)
 from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
                           write_json, write_text)
 
@@ -119,7 +119,7 @@ def save_records(args, plan):
         with open(os.path.join(folder, "progress.csv")) as f:
             rows = list(csv.DictReader(f))
         kept = sorted({*range(0, len(rows), -(-len(rows) // 200)), len(rows) - 1})
-        records[os.path.basename(run_folder(args, *p))] = {
+        records[run_name(*p)] = {
             "finished_at": os.path.getmtime(os.path.join(folder, "eval.json")),
             "folder": os.path.basename(folder),
             "args": read_json(os.path.join(folder, "args.json")),
@@ -136,7 +136,7 @@ def restore_records(args, plan):
     run of the plan that the records hold and this machine has not finished."""
     records = load_records(records_path(args))
     for p in plan:
-        name = os.path.basename(run_folder(args, *p))
+        name = run_name(*p)
         record = records.get(name)
         if record is None or finished(run_folder(args, *p)):
             continue

@@ -54,7 +54,7 @@ def per_seed(row, field, digits, num_agents=3):
     evaluation), seed by seed, then its mean ± std as RESULTS.md writes it: `0.95 / 0.92 (0.94 ±
     0.02)`."""
     evaluations = [records()[name]["eval"] for seed in (1, 2, 3)
-                   if (name := f"{rows.slug(row)}__n3__s{seed}") in records()]
+                   if (name := rows.run_name(row, 3, seed)) in records()]
     values = [(e if num_agents == 3 else e["by_num_agents"][str(num_agents)])[field]
               for e in evaluations]
     return f"{' / '.join(f'{v:.{digits}f}' for v in values)} ({tables.mean_std(values, digits)})"
@@ -190,7 +190,7 @@ def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(t
     plan = rows.plan(args.variants, args.seeds, args.num_agents, args.seeds_at_scale)
     with contextlib.redirect_stderr(io.StringIO()):
         sweep.restore_records(args, plan)
-    recorded = [p for p in plan if f"{rows.slug(p[0])}__n{p[1]}__s{p[2]}" in records()]
+    recorded = [p for p in plan if rows.run_name(*p) in records()]
     apart = [p for p in recorded if not rows.finished(rows.run_folder(args, *p))]
     for name in ("README.md", "docs/exercises.md"):
         assert (OLDER_BUDGETS in " ".join(page(name).split())) == bool(apart), (name, apart[:3])
