@@ -13,7 +13,8 @@ import numpy as np
 
 from benchmarking.claims import check_claims
 from benchmarking.rows import (CURRICULUM, FAR_NUM_AGENTS, MEMORY_WORLD, TABLE_1,
-                               evaluation_budget, finished, run_folder)
+                               evaluation_budget, finished, run_folder, run_name)
+from benchmarking.sweep import read_json, trained_apart
 from benchmarking.tables import read_progress, short_table
 from training_run import write_text
 
@@ -65,6 +66,10 @@ def write_results(args, plan, text, memory_text, argv):
         picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
                    "(results/memory_episode.png)\n")
     done = [finished(run_folder(args, *p)) for p in plan]
+    apart = [f"{run_name(*p)}: {', '.join(why)}" for p, folder in zip(plan, done) if folder
+             and (why := trained_apart(args, read_json(os.path.join(folder, "args.json")), *p))]
+    today = ("(each with its row's Args of today's scripts," if not apart else
+             f"({len(apart)} trained with other Args than their row's today: {'; '.join(apart)};")
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
             for t in times]
@@ -84,8 +89,8 @@ def write_results(args, plan, text, memory_text, argv):
     report = f"""# Results: the paper's Table 1 and Figures 4-5 on this world
 
 Written by `python benchmark.py {shlex.join(argv)}` from {len(times)} of {len(plan)} planned runs
-{f"(finished between {when[0]} and {when[-1]} UTC)" if when else ""} on {machine()}, one thread
-each.
+{today} {f"finished between {when[0]} and {when[-1]} UTC)" if when else "none finished yet)"} on
+{machine()}, one thread each.
 
 Every number is from the scripts' own noise-free evaluation: {episodes} fixed episodes of {horizon}
 steps on `EVAL_SEED`, never a training seed. Cells are mean ± std over seeds (population std). The

@@ -342,7 +342,8 @@ def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
 def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
     out, _, _ = quick
     text = (out / "RESULTS.md").read_text()
-    assert "from 2 of 2 planned runs" in text and "torch 2.13.0" in text
+    assert "from 2 of 2 planned runs\n(each with its row's Args of today's scripts" in text
+    assert "torch 2.13.0" in text
     assert "| MADDPG | -0.775 | 400 / 1000+ / 1000+ | 0.225 |" in text  # the paper's own row
     short = text.partition("In short")[2].partition("\n\n## ")[0]
     assert short.count("\n| MADDPG | 1 | ") == 1 and "\n| GT on critic and actor | 1 | " in short
@@ -398,6 +399,20 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     assert code == 0 and "old numbers" not in text
     assert text.endswith("## Reading\n\nWritten by hand.\n")
     assert "from 1 of 2 planned runs" in text and not (out / "runs" / "rmaddpg__n3__s1").exists()
+
+
+def test_the_report_names_a_run_that_trained_with_other_args_than_its_rows_today(quick, tmp_path):
+    """--report-only sets nothing aside, so a run of yesterday's defaults can be in the report:
+    its header says which, and with which Args."""
+    shutil.copytree(quick[0] / "runs", tmp_path / "runs")
+    args_json = next((tmp_path / "runs" / "maddpg__n3__s1").glob("*/args.json"))
+    args_json.write_text(args_json.read_text().replace('"total_episodes": 64',
+                                                       '"total_episodes": 65'))
+    code, _ = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "RESULTS.md"))
+    text = (tmp_path / "RESULTS.md").read_text()
+    assert code == 0
+    assert ("from 2 of 2 planned runs\n(1 trained with other Args than their row's today: "
+            "maddpg__n3__s1: total_episodes 65 against 64; finished between") in text
 
 
 @pytest.mark.parametrize(
