@@ -153,7 +153,7 @@ class GraphAttention(nn.Module):
         self.heads, self.dim = heads, max(1, out_dim // heads)
         width = heads * self.dim
         # W_q, W_k and W_v stacked, one product: three layers compute the same, but in other floats
-        # (the main command's seed 1 then scored 0.952, 0.57 zero-shot on 6: docs/variants.md)
+        # (RL amplifies them: docs/variants.md has what the main command scored with three)
         self.W_qkv = nn.Linear(in_dim, 3 * width)
         self.W_e = nn.Linear(4, width)  # edge features (dx, dy, dz, distance) -> [h * d]
         self.W_o = nn.Linear(width, out_dim)  # W^O, Eq. (3)
