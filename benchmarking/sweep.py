@@ -17,6 +17,7 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 from tqdm import tqdm
 
 from benchmarking import fail
@@ -32,7 +33,9 @@ RECORDS = "runs.json"
 committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
 RECORD_FIELDS = {"finished_at", "folder", "args", "eval", "progress"}
 RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
-"""the progress.csv columns that the curves and the table read, kept at most 200 rows a run"""
+"""the progress.csv columns that the curves and the table read"""
+RECORDED_ROWS = 200
+"""the most rows of a run's curve the records keep (binned)"""
 
 
 def read_json(path):
@@ -108,6 +111,18 @@ def record_problem(record):
     return None
 
 
+def binned(rows, bins=RECORDED_ROWS):
+    """progress.csv rows in at most `bins` rows, each one stretch of the run: its mean team return,
+    at its last row's episode and wall time. The records keep a run's curve so and the tables read
+    every curve so, which makes a table read the same off a run here and off its record elsewhere
+    (a curve of at most `bins` rows is its own)."""
+    if len(rows) <= bins:
+        return rows
+    return [{**rows[part[-1]],
+             "team_return": f"{np.mean([float(rows[i]['team_return']) for i in part]):.4f}"}
+            for part in np.array_split(np.arange(len(rows)), bins)]
+
+
 def save_records(args, plan):
     """Add every finished run of the plan to the records beside the report (others are kept)."""
     path = records_path(args)
@@ -117,14 +132,13 @@ def save_records(args, plan):
         if not folder:
             continue
         with open(os.path.join(folder, "progress.csv")) as f:
-            rows = list(csv.DictReader(f))
-        kept = sorted({*range(0, len(rows), -(-len(rows) // 200)), len(rows) - 1})
+            rows = binned(list(csv.DictReader(f)))
         records[run_name(*p)] = {
             "finished_at": os.path.getmtime(os.path.join(folder, "eval.json")),
             "folder": os.path.basename(folder),
             "args": read_json(os.path.join(folder, "args.json")),
             "eval": read_json(os.path.join(folder, "eval.json")),
-            "progress": [[rows[i][c] for c in RECORDED_COLUMNS] for i in kept]}
+            "progress": [[row[c] for c in RECORDED_COLUMNS] for row in rows]}
     os.makedirs(os.path.dirname(path), exist_ok=True)
     lines = [f"{json.dumps(k)}: {strict_json(v)}"  # a run per line: a new run is a one-line diff
              for k, v in sorted(records.items())]

@@ -9,7 +9,7 @@ import numpy as np
 import env_wargame
 from benchmarking.rows import (CURRICULUM_NUM_AGENTS, FAR_NUM_AGENTS, MEMORY_PAIRS, MEMORY_WORLD,
                                curriculum, evaluation_budget, finished, run_folder)
-from benchmarking.sweep import read_json
+from benchmarking.sweep import binned, read_json
 
 
 def mean_std(values, digits=2):
@@ -27,9 +27,10 @@ def read_progress(folder):
 
 
 def flattens_by(rows, share=0.95, window=0.05):
-    """The first episode by which a training curve has made `share` of its rise: the team return
-    averaged over the last `window` of the run's episodes (robust to the records' thinned rows),
-    from its first value to its last."""
+    """The first episode by which a training curve has made `share` of its rise: the team return of
+    the binned curve (what the records keep, so a run and its record give one episode) averaged
+    over the last `window` of the run's episodes, from its first value to its last."""
+    rows = binned(rows)
     episodes = np.array([float(r["episode"]) for r in rows])
     returns = np.array([float(r["team_return"]) for r in rows])
     start = np.searchsorted(episodes, episodes - window * episodes[-1], side="right")

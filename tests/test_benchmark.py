@@ -716,3 +716,19 @@ def test_a_curve_flattens_where_it_has_made_95_percent_of_its_rise():
                    for e, n in zip(episodes, noise)]
     assert 950 <= tables.flattens_by(rows_of_run) <= 1060
     assert 950 <= tables.flattens_by(rows_of_run[::5] + rows_of_run[-1:]) <= 1100
+
+
+def test_a_run_and_its_record_flatten_at_the_same_episode():
+    """The records keep a long curve binned (a stretch's mean return at its last episode), and
+    flattens_by reads every curve binned: RESULTS.md's "curve flattens by" regenerated on a fresh
+    clone is the one written on the machine that ran it. Thinned rows, as the records kept them
+    before, moved it by thousands of episodes on the sweep's runs."""
+    episodes = np.arange(16, 90_001, 16)  # a default run's rows
+    noise = np.random.default_rng(1).normal(0.0, 20.0, episodes.size)
+    rows_of_run = [{"episode": str(e), "team_return": f"{min(e, 50_000) / 500 + n:.4f}",
+                    "wall_time": f"{e / 100:.2f}", "sps": "1000"} for e, n in zip(episodes, noise)]
+    recorded = sweep.binned(rows_of_run)
+    assert len(recorded) == sweep.RECORDED_ROWS and recorded[-1] == {
+        **rows_of_run[-1], "team_return": recorded[-1]["team_return"]}  # ends where the run did
+    assert tables.flattens_by(recorded) == tables.flattens_by(rows_of_run)
+    assert sweep.binned(recorded) == recorded
