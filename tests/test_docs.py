@@ -2,6 +2,7 @@
 results/runs.json, the probes' printed tables and the diffs' sizes. A new sweep or a changed
 script fails here, with the text to write, until the page says it."""
 
+import argparse
 import contextlib
 import functools
 import io
@@ -49,15 +50,37 @@ def records():
         return json.load(f)
 
 
+def record(row, seed):
+    """The record of a row's 3-UAV run of that seed, None where there is none of today's Args
+    (one a fresh clone would not restore)."""
+    found = records().get(rows.run_name(row, 3, seed))
+    today = found and not sweep.trained_apart(argparse.Namespace(quick=False), found["args"], row,
+                                              3, seed)
+    return found if today else None
+
+
 def per_seed(row, field, digits, num_agents=3):
-    """A figure of a row's 3-UAV runs in results/runs.json (at another N: their zero-shot
-    evaluation), seed by seed, then its mean ± std as RESULTS.md writes it: `0.95 / 0.92 (0.94 ±
-    0.02)`."""
-    evaluations = [records()[name]["eval"] for seed in (1, 2, 3)
-                   if (name := rows.run_name(row, 3, seed)) in records()]
+    """A figure of a row's 3-UAV runs of today's Args in results/runs.json (at another N: their
+    zero-shot evaluation), seed by seed, then its mean ± std as RESULTS.md writes it: `0.95 / 0.92
+    (0.94 ± 0.02)`."""
+    evaluations = [found["eval"] for seed in (1, 2, 3) if (found := record(row, seed))]
     values = [(e if num_agents == 3 else e["by_num_agents"][str(num_agents)])[field]
               for e in evaluations]
     return f"{' / '.join(f'{v:.{digits}f}' for v in values)} ({tables.mean_std(values, digits)})"
+
+
+def thousands(episodes):
+    return f"{episodes / 1000:.0f}k"
+
+
+def flattens_by(recorded):
+    """Where a record's curve flattens (tables.flattens_by), in thousands of episodes."""
+    curve = [dict(zip(sweep.RECORDED_COLUMNS, row)) for row in recorded["progress"]]
+    return thousands(tables.flattens_by(curve))
+
+
+def training_seconds(recorded):
+    return float(recorded["progress"][-1][sweep.RECORDED_COLUMNS.index("wall_time")])
 
 
 def seeds_line(row):
@@ -99,22 +122,27 @@ def planner_probe_answer():
             for name, cell in cells(planner_probe().splitlines()).items()]
 
 
-ZERO_SHOT_ROWS = {"the main command": "GT on critic and actor",
-                  "graph filters in its script": "GT script, graph filters",
-                  "graph_maddpg.py": "Graph"}
+TRAINED_ROWS = {  # the exercises that train: each one's rows, by the label its answer gives
+    5: {"`--no-rnn`": "GT script, no RNN", "the main command": "GT on critic and actor"},
+    6: {"MADDPG": "MADDPG, memory world", "R-MADDPG": "RMADDPG, memory world"},
+    7: {"the main command": "GT on critic and actor",
+        "graph filters in its script": "GT script, graph filters", "graph_maddpg.py": "Graph"},
+}
+
+def seeds_lines(number):
+    return [f"{label}: {seeds_line(row)}" for label, row in TRAINED_ROWS[number].items()]
+
 
 ANSWERS = {
     1: lambda: [f"`diff {a}.py {b}.py`: {changed_lines(a, b)} changed lines" for a, b in DIFFS],
     2: baselines_answer,
     3: memory_probe_answer,
     4: planner_probe_answer,
-    5: lambda: [f"`--no-rnn`: {seeds_line('GT script, no RNN')}",
-                f"the main command: {seeds_line('GT on critic and actor')}"],
-    6: lambda: [f"MADDPG: {seeds_line('MADDPG, memory world')}",
-                f"R-MADDPG: {seeds_line('RMADDPG, memory world')}"],
+    5: lambda: seeds_lines(5),
+    6: lambda: seeds_lines(6),
     7: lambda: [f"{label}: success {per_seed(row, 'success_rate', 2, 6)} on 6 UAVs and "
                 f"{per_seed(row, 'success_rate', 2, 9)} on 9"
-                for label, row in ZERO_SHOT_ROWS.items()],
+                for label, row in TRAINED_ROWS[7].items()],
 }
 """docs/exercises.md's measured answers, each exercise's, read from where the exercise says"""
 
@@ -144,6 +172,57 @@ def test_each_answer_on_the_lab_sheet_is_its_sources(number):
     typed = [x for x in re.findall(r"-?\d+\.\d+", measured)
              if not any(re.search(rf"(?<![\d.]){re.escape(x)}(?![\d])", e) for e in expected)]
     assert not typed, f"exercise {number} types figures no source gives: {typed}"
+
+
+def test_the_quick_start_gives_the_main_commands_run_of_the_sweep():
+    """The quick start's minutes, training seconds and first evaluation line are seed 1's of the
+    main command's row, as the sweep recorded it (its folder is named by the second it started)."""
+    recorded = record("GT on critic and actor", 1)
+    minutes = (recorded["finished_at"] - int(recorded["folder"].rsplit("__", 1)[1])) / 60
+    e = recorded["eval"]
+    expected = [f"{minutes:.0f} minutes in all, {training_seconds(recorded):,.0f} s of training",
+                f"`eval N=3: normalized score {e['normalized_score']:.3f}, success "
+                f"{e['success_rate']:.2f}, steps to goal {e['steps_to_goal_mean']:.1f}, ...`"]
+    quick_start = " ".join(page("README.md").split("## Quick start", 1)[1]
+                           .split("\n## ", 1)[0].split())
+    assert [text for text in expected if text not in quick_start] == []
+
+
+def test_the_rmaddpg_seed_table_is_its_records():
+    """docs/variants.md's table of R-MADDPG's seeds on 3 UAVs is the sweep's records."""
+    runs = [record("RMADDPG", seed) for seed in (1, 2, 3)]
+    evaluations = [r["eval"] for r in runs]
+    expected = [f"| {seed} | {e['normalized_score']:.3f} | {e['success_rate']:.2f} | "
+                f"{e['steps_to_goal_mean']:.1f} | {flattens_by(r)} | {training_seconds(r):,.0f} |"
+                for seed, r, e in zip((1, 2, 3), runs, evaluations)]
+    expected.append(" | ".join(["| mean ± std", *[
+        tables.mean_std([e[key] for e in evaluations], digits) for key, digits in
+        (("normalized_score", 3), ("success_rate", 2), ("steps_to_goal_mean", 1))],
+        "-", f"{tables.mean_std([training_seconds(r) for r in runs], 0)} |"]))
+    written = table_lines(page("docs/variants.md"), "`python rmaddpg.py --seed S`")
+    assert written[2:] == expected
+
+
+BUDGET_ROWS = {"maddpg.py": "MADDPG", "rmaddpg.py": "RMADDPG", "graph_maddpg.py": "Graph",
+               "graph_transformer_maddpg.py": "GT on critic and actor"}
+
+
+def test_the_budget_tables_now_is_the_sweeps():
+    """docs/update-cost.md's budgets table: each cell's "now", after its arrow, is the row's
+    seeds 1-3 in the records."""
+    written = cells(table_lines(page("docs/update-cost.md"), "## The budgets, seeds 1-3"))
+    for script, row in BUDGET_ROWS.items():
+        runs = [record(row, seed) for seed in (1, 2, 3)]
+        zero_shot = [z for r in runs if (z := (r["eval"]["by_num_agents"] or {}).get("6"))]
+        now = {"episodes": f"{runs[0]['args']['total_episodes']:,}",
+               "training s, seeds 1 / 2 / 3": " / ".join(f"{training_seconds(r):,.0f}"
+                                                          for r in runs),
+               "score, N = 3": tables.mean_std([r["eval"]["normalized_score"] for r in runs], 3),
+               "success": f"{sum(r['eval']['success_rate'] for r in runs) / 3:.2f}",
+               "zero-shot N = 6 success": f"{sum(z['success_rate'] for z in zero_shot) / 3:.2f}"
+               if zero_shot else "-",
+               "the curve flattens by": " / ".join(flattens_by(r) for r in runs)}
+        assert {k: written[f"`{script}`"][k].split(" → ")[-1] for k in now} == now, script
 
 
 def test_diff_sizes_are_current():
@@ -181,7 +260,8 @@ def test_the_scale_pages_planner_table_is_the_probes():
 def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(tmp_path):
     """Restored as a fresh clone restores them, for the README's sweep: a record that trained with
     other Args than its row's today is left out (sweep.trained_apart). The README and the lab
-    sheet, which read the records, say so while one is, and stop saying it once none is."""
+    sheet, which read the records (the lab sheet its rows' on 3 UAVs), say so while one is, and
+    stop saying it once none is."""
     command = re.search(r"```bash\npython benchmark\.py ([^\n]*--results RESULTS\.md)\n```",
                         page("README.md")).group(1)
     args = benchmark.parse_args([*shlex.split(command.replace("RESULTS.md",
@@ -192,5 +272,7 @@ def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(t
         sweep.restore_records(args, plan)
     recorded = [p for p in plan if rows.run_name(*p) in records()]
     apart = [p for p in recorded if not rows.finished(rows.run_folder(args, *p))]
-    for name in ("README.md", "docs/exercises.md"):
-        assert (OLDER_BUDGETS in " ".join(page(name).split())) == bool(apart), (name, apart[:3])
+    read = {row for rows_read in TRAINED_ROWS.values() for row in rows_read.values()}
+    on_the_sheet = [p for p in apart if p[1] == 3 and p[0] in read]
+    for name, older in (("README.md", apart), ("docs/exercises.md", on_the_sheet)):
+        assert (OLDER_BUDGETS in " ".join(page(name).split())) == bool(older), (name, older[:3])
