@@ -26,6 +26,11 @@ def read_progress(folder):
         return list(csv.DictReader(f))
 
 
+def thousands(episodes):
+    """A count of episodes as the tables give it: 49k, or as it is below 1,000."""
+    return f"{episodes / 1000:.0f}k" if episodes >= 1000 else str(episodes)
+
+
 def flattens_by(rows, share=0.95, window=0.05):
     """The first episode by which a training curve has made `share` of its rise: the team return of
     the binned curve (what the records keep, so a run and its record give one episode) averaged
@@ -182,11 +187,8 @@ def flattening_cell(args, variant, seeds):
     curves = [read_progress(folder) for folder in folders if folder]
     if not curves:
         return "-"
-    def episodes(n):
-        return f"{n / 1000:.0f}k" if n >= 1000 else str(n)
-
-    each = " / ".join(episodes(flattens_by(rows)) for rows in curves)
-    return f"{each} of {episodes(int(float(curves[0][-1]['episode'])))}"
+    each = " / ".join(thousands(flattens_by(rows)) for rows in curves)
+    return f"{each} of {thousands(int(float(curves[0][-1]['episode'])))}"
 
 
 def memory_table(args, seeds):

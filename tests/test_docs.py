@@ -69,14 +69,10 @@ def per_seed(row, field, digits, num_agents=3):
     return f"{' / '.join(f'{v:.{digits}f}' for v in values)} ({tables.mean_std(values, digits)})"
 
 
-def thousands(episodes):
-    return f"{episodes / 1000:.0f}k"
-
-
 def flattens_by(recorded):
     """Where a record's curve flattens (tables.flattens_by), in thousands of episodes."""
     curve = [dict(zip(sweep.RECORDED_COLUMNS, row)) for row in recorded["progress"]]
-    return thousands(tables.flattens_by(curve))
+    return tables.thousands(tables.flattens_by(curve))
 
 
 def training_seconds(recorded):
