@@ -130,6 +130,8 @@ def main(argv=None):
         sweep.set_aside_stale(args, plan)
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
+    if not (args.report_only or args.re_evaluate):  # the records hold no model.pt to start from
+        sweep.train_restored_parents_again(args, plan)
     if args.print_sbatch or args.print_commands:
         sweep.print_commands(args, plan, argv)
         return 0

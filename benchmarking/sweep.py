@@ -12,6 +12,7 @@ import os
 import platform
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -36,6 +37,8 @@ RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
 """the progress.csv columns that the curves and the table read"""
 RECORDED_ROWS = 200
 """the most rows of a run's curve the records keep (binned)"""
+RESTORED_FILES = {"args.json", "progress.csv", "eval.json"}
+"""what restore_records writes of a run: no model.pt"""
 
 
 def read_json(path):
@@ -169,6 +172,25 @@ def restore_records(args, plan):
         write_atomically(os.path.join(folder, "progress.csv"), write_progress)
         write_json(os.path.join(folder, "eval.json"), record["eval"])
         os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
+
+
+def train_restored_parents_again(args, plan):
+    """A run at scale starts from its 3-UAV run's model.pt, which the records do not hold: on a
+    fresh clone, each 3-UAV run of the plan that a run at scale not finished yet starts from, and
+    that is only a restoration (the files restore_records writes, no model.pt), is removed, said
+    in one sentence, and trains again before its run at scale. Nothing is lost: the restoration
+    was written from its record."""
+    for variant, num_agents, seed in plan:
+        parent = (variant, 3, seed)
+        folder = finished(run_folder(args, *parent))
+        restored = folder and set(os.listdir(folder)) <= RESTORED_FILES and not os.path.exists(
+            os.path.join(run_folder(args, *parent), "log.txt"))  # the sweep's log of a run
+        if (restored and parent in plan and starts_from(args, variant, num_agents, seed) == ""
+                and finished(run_folder(args, variant, num_agents, seed)) is None):
+            shutil.rmtree(run_folder(args, *parent))
+            print(f"{run_name(*parent)} was restored from the records without its model.pt, "
+                  f"which {run_name(variant, num_agents, seed)} starts from: it trains again",
+                  file=sys.stderr)
 
 
 def trained_apart(args, recorded, variant, num_agents, seed):

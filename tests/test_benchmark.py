@@ -93,11 +93,15 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
 
     assert table_rows(printed) == table_rows(printed_there)
     assert not list((tmp_path / "runs").rglob("model.pt"))  # the records hold no networks
-    # so the curriculum cannot start from a recorded 3-UAV run: said, not failed
+    # so a recorded 3-UAV run that its stage on 6 UAVs has to start from trains again, and the
+    # stage starts from the new one
     row = "GT on critic and actor"
     code, printed = run_sweep(tmp_path, "--num-agents", "3", "6", "--results",
                               str(tmp_path / "RESULTS.md"), variants=[row])
-    assert code == 0 and f"not run: {row}, N = 6, seed 1: its 3-UAV run did not finish" in printed
+    assert code == 0 and "2 runs: 0 finished before, 2 to run" in printed
+    three, six = (str(tmp_path / "runs" / f"{rows.slug(row)}__n{n}__s1") for n in (3, 6))
+    with open(os.path.join(rows.finished(six), "args.json")) as f:
+        assert json.load(f)["init_from"] == rows.model_of(three)
 
 
 def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
