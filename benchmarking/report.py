@@ -60,9 +60,10 @@ def write_results(args, plan, text, memory_text, argv):
     # an episode of the memory world: where each UAV was when the targets were reported
     memory_run = finished(run_folder(args, MEMORY_EPISODE, 3, args.seeds[0]))
     episode = memory_run and os.path.join(memory_run, "trajectory.png")
-    picture = ""
+    picture, kept = "", os.path.join(folder, "memory_episode.png")
     if episode and os.path.exists(episode):
-        shutil.copy(episode, os.path.join(folder, "memory_episode.png"))
+        shutil.copy(episode, kept)
+    if memory_run and os.path.exists(kept):  # a run restored from the records: its picture stays
         picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
                    "(results/memory_episode.png)\n")
     done = [finished(run_folder(args, *p)) for p in plan]

@@ -557,6 +557,12 @@ def test_the_report_shows_an_episode_of_the_memory_world(tmp_path):
                         variants=[report.MEMORY_EPISODE])
     assert code == 0 and (tmp_path / "results" / "memory_episode.png").exists()
     assert "(results/memory_episode.png)" in (tmp_path / "RESULTS.md").read_text()
+    # a fresh clone has the records and the picture, not the run's folder: the report keeps it
+    fresh = tmp_path / "fresh"
+    shutil.copytree(tmp_path / "results", fresh / "results")
+    run_sweep(fresh, "--results", str(fresh / "RESULTS.md"), "--report-only",
+              variants=[report.MEMORY_EPISODE])
+    assert "(results/memory_episode.png)" in (fresh / "RESULTS.md").read_text()
 
 
 def test_a_run_left_to_another_sweep_is_no_failure(quick):
