@@ -155,7 +155,8 @@ def restore_records(args, plan):
     for p in plan:
         name = run_name(*p)
         record = records.get(name)
-        if record is None or finished(run_folder(args, *p)):
+        if record is None or finished(run_folder(args, *p)) or running_elsewhere(
+                run_folder(args, *p)):  # the run that will finish there is the one to report
             continue
         apart = trained_apart(args, record["args"], *p)
         if apart:

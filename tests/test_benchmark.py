@@ -77,6 +77,20 @@ def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
     assert sorted(os.listdir(folder)) == [sweep.RUNNING]
 
 
+def test_a_run_in_progress_is_not_restored_from_its_record(quick, tmp_path):
+    """A report written while a sweep runs leaves a running run's folder to it: its record (of an
+    earlier run) would count as the run finished, and a stage at scale would start from it."""
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    folder = tmp_path / "runs" / "maddpg__n3__s1"
+    folder.mkdir(parents=True)
+    (folder / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    code, _ = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"), "--report-only",
+                        variants=["MADDPG"])
+    assert code == 0 and sorted(os.listdir(folder)) == [sweep.RUNNING]
+
+
 def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resumes(
     quick, tmp_path
 ):
