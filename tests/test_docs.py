@@ -159,6 +159,19 @@ def test_the_lab_sheet_has_six_to_eight_exercises_each_with_a_command_and_its_an
         assert "```bash\n" in section and "**Question.**" in section
 
 
+def minutes_in_all(recorded):
+    """A recorded run's minutes from its start (its folder is named by that second) to its eval."""
+    return (recorded["finished_at"] - int(recorded["folder"].rsplit("__", 1)[1])) / 60
+
+
+def test_the_lab_sheet_gives_the_minutes_its_trained_runs_took():
+    runs = [record(row, seed) for rows_of in TRAINED_ROWS.values() for row in rows_of.values()
+            for seed in (1, 2, 3)]
+    minutes = [minutes_in_all(r) for r in runs]
+    said = " ".join(page("docs/exercises.md").split("\n## 1. ", 1)[0].split())
+    assert f"5-7 train, {min(minutes):.0f} to {max(minutes):.0f} minutes a run on one core" in said
+
+
 @pytest.mark.parametrize("number", sorted(ANSWERS))
 def test_each_answer_on_the_lab_sheet_is_its_sources(number):
     """Every figure of an exercise's answer is read from its source, and it types no other."""
@@ -174,7 +187,7 @@ def test_the_quick_start_gives_the_main_commands_run_of_the_sweep():
     """The quick start's minutes, training seconds and first evaluation line are seed 1's of the
     main command's row, as the sweep recorded it (its folder is named by the second it started)."""
     recorded = record("GT on critic and actor", 1)
-    minutes = (recorded["finished_at"] - int(recorded["folder"].rsplit("__", 1)[1])) / 60
+    minutes = minutes_in_all(recorded)
     e = recorded["eval"]
     expected = [f"{minutes:.0f} minutes in all, {training_seconds(recorded):,.0f} s of training",
                 f"`eval N=3: normalized score {e['normalized_score']:.3f}, success "
