@@ -14,7 +14,7 @@ import numpy as np
 from benchmarking.claims import check_claims
 from benchmarking.rows import (CURRICULUM, FAR_NUM_AGENTS, MEMORY_WORLD, TABLE_1,
                                evaluation_budget, finished, run_folder, run_name)
-from benchmarking.sweep import read_json, trained_apart
+from benchmarking.sweep import binned, read_json, trained_apart
 from benchmarking.tables import read_progress, short_table
 from training_run import write_text
 
@@ -147,6 +147,13 @@ controlled pair of rows of the transformer script (one flag apart) reads the cla
     write_text(args.results, report)
 
 
+def training_curve(rows):
+    """A run's progress rows as the plots draw them, (episodes, team returns): binned, as its
+    record keeps them, so that a plot drawn off its record on a fresh clone is the one drawn here."""
+    rows = binned(rows)
+    return [np.array([float(r[key]) for r in rows]) for key in ("episode", "team_return")]
+
+
 def plot_curves(args, seeds, path, variants):
     """Training team return on 3 UAVs, mean ± std over seeds, a line per row; nothing is drawn for
     a grouping none of whose rows has run."""
@@ -158,8 +165,7 @@ def plot_curves(args, seeds, path, variants):
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for variant in variants:
         folders = [finished(run_folder(args, variant, 3, seed)) for seed in seeds]
-        curves = [[np.array([float(r[key]) for r in read_progress(folder)])
-                   for key in ("episode", "team_return")] for folder in folders if folder]
+        curves = [training_curve(read_progress(folder)) for folder in folders if folder]
         if not curves:
             continue
         grid = np.linspace(0, min(x[-1] for x, _ in curves), 100)

@@ -117,8 +117,8 @@ def record_problem(record):
 def binned(rows, bins=RECORDED_ROWS):
     """progress.csv rows in at most `bins` rows, each one stretch of the run: its mean team return,
     at its last row's episode and wall time. It is what the records keep of a run's curve and what
-    flattens_by reads of any curve, so that a table reads the same off a run here and off its
-    record elsewhere (a curve of at most `bins` rows is its own)."""
+    flattens_by and the plots read of any curve, so that the report reads the same off a run here
+    and off its record elsewhere (a curve of at most `bins` rows is its own)."""
     if len(rows) <= bins:
         return rows
     return [{**rows[part[-1]],

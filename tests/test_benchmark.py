@@ -742,10 +742,10 @@ def test_a_curve_flattens_where_it_has_made_95_percent_of_its_rise():
     assert 950 <= tables.flattens_by(rows_of_run[::5] + rows_of_run[-1:]) <= 1100
 
 
-def test_a_run_and_its_record_flatten_at_the_same_episode():
+def test_a_run_and_its_record_flatten_at_the_same_episode_and_plot_the_same():
     """The records keep a long curve binned (a stretch's mean return at its last episode), and
-    flattens_by reads every curve binned: RESULTS.md's "curve flattens by" regenerated on a fresh
-    clone is the one written on the machine that ran it. Thinned rows, as the records kept them
+    flattens_by and the plots read every curve binned: RESULTS.md's "curve flattens by" and its
+    curves regenerated on a fresh clone are the ones made on the machine that ran it. Thinned rows, as the records kept them
     before, moved it by thousands of episodes on the sweep's runs."""
     episodes = np.arange(16, 90_001, 16)  # a default run's rows
     noise = np.random.default_rng(1).normal(0.0, 20.0, episodes.size)
@@ -756,3 +756,6 @@ def test_a_run_and_its_record_flatten_at_the_same_episode():
         **rows_of_run[-1], "team_return": recorded[-1]["team_return"]}  # ends where the run did
     assert tables.flattens_by(recorded) == tables.flattens_by(rows_of_run)
     assert sweep.binned(recorded) == recorded
+    for drawn_here, drawn_elsewhere in zip(report.training_curve(rows_of_run),
+                                           report.training_curve(recorded)):
+        assert np.array_equal(drawn_here, drawn_elsewhere) and drawn_here.size == len(recorded)
