@@ -149,7 +149,8 @@ controlled pair of rows of the transformer script (one flag apart) reads the cla
 
 def training_curve(rows):
     """A run's progress rows as the plots draw them, (episodes, team returns): binned, as its
-    record keeps them, so that a plot drawn off its record on a fresh clone is the one drawn here."""
+    record keeps them, so that a plot drawn off its record on a fresh clone is the one drawn
+    here."""
     rows = binned(rows)
     return [np.array([float(r[key]) for r in rows]) for key in ("episode", "team_return")]
 

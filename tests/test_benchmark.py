@@ -745,8 +745,9 @@ def test_a_curve_flattens_where_it_has_made_95_percent_of_its_rise():
 def test_a_run_and_its_record_flatten_at_the_same_episode_and_plot_the_same():
     """The records keep a long curve binned (a stretch's mean return at its last episode), and
     flattens_by and the plots read every curve binned: RESULTS.md's "curve flattens by" and its
-    curves regenerated on a fresh clone are the ones made on the machine that ran it. Thinned rows, as the records kept them
-    before, moved it by thousands of episodes on the sweep's runs."""
+    curves regenerated on a fresh clone are the ones made on the machine that ran it. Thinned
+    rows, as the records kept them before, moved it by thousands of episodes on the sweep's
+    runs."""
     episodes = np.arange(16, 90_001, 16)  # a default run's rows
     noise = np.random.default_rng(1).normal(0.0, 20.0, episodes.size)
     rows_of_run = [{"episode": str(e), "team_return": f"{min(e, 50_000) / 500 + n:.4f}",
