@@ -266,19 +266,38 @@ def test_the_scale_pages_planner_table_is_the_probes():
     assert {row: {k: written[row][k] for k in cell} for row, cell in printed.items()} == printed
 
 
+def readme_sweep(output_dir):
+    """The README's sweep command's args and plan, its records restored into output_dir as a
+    fresh clone restores them."""
+    command = re.search(r"```bash\npython benchmark\.py ([^\n]*--results RESULTS\.md)\n```",
+                        page("README.md")).group(1)
+    args = benchmark.parse_args([*shlex.split(command.replace("RESULTS.md",
+                                                              str(ROOT / "RESULTS.md"))),
+                                 "--output-dir", str(output_dir)])
+    plan = rows.plan(args.variants, args.seeds, args.num_agents, args.seeds_at_scale)
+    with contextlib.redirect_stderr(io.StringIO()):
+        sweep.restore_records(args, plan)
+    return args, plan
+
+
+def test_the_readme_gives_the_sweeps_runs_and_core_hours(tmp_path):
+    """Once every run of the README's sweep is recorded on today's Args, the README gives their
+    number and the hours of one core they took, each run from its start to its evaluation."""
+    args, plan = readme_sweep(tmp_path)
+    done = [records()[rows.run_name(*p)] for p in plan
+            if rows.finished(rows.run_folder(args, *p))]
+    if len(done) == len(plan):
+        hours = sum(minutes_in_all(r) for r in done) / 60
+        said = " ".join(page("README.md").split())
+        assert f"{len(plan)} runs ({hours:.1f} hours of one core" in said
+
+
 def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(tmp_path):
     """Restored as a fresh clone restores them, for the README's sweep: a record that trained with
     other Args than its row's today is left out (sweep.trained_apart). The README and the lab
     sheet, which read the records (the lab sheet its rows' on 3 UAVs), say so while one is, and
     stop saying it once none is."""
-    command = re.search(r"```bash\npython benchmark\.py ([^\n]*--results RESULTS\.md)\n```",
-                        page("README.md")).group(1)
-    args = benchmark.parse_args([*shlex.split(command.replace("RESULTS.md",
-                                                              str(ROOT / "RESULTS.md"))),
-                                 "--output-dir", str(tmp_path)])
-    plan = rows.plan(args.variants, args.seeds, args.num_agents, args.seeds_at_scale)
-    with contextlib.redirect_stderr(io.StringIO()):
-        sweep.restore_records(args, plan)
+    args, plan = readme_sweep(tmp_path)
     recorded = [p for p in plan if rows.run_name(*p) in records()]
     apart = [p for p in recorded if not rows.finished(rows.run_folder(args, *p))]
     read = {row for rows_read in TRAINED_ROWS.values() for row in rows_read.values()}
