@@ -183,11 +183,12 @@ def train_restored_parents_again(args, plan):
     was written from its record."""
     for variant, num_agents, seed in plan:
         parent = (variant, 3, seed)
+        if (parent not in plan or starts_from(args, variant, num_agents, seed) != ""
+                or finished(run_folder(args, variant, num_agents, seed))):
+            continue  # from scratch, from a model.pt here, or finished
         folder = finished(run_folder(args, *parent))
-        restored = folder and set(os.listdir(folder)) <= RESTORED_FILES and not os.path.exists(
-            os.path.join(run_folder(args, *parent), "log.txt"))  # the sweep's log of a run
-        if (restored and parent in plan and starts_from(args, variant, num_agents, seed) == ""
-                and finished(run_folder(args, variant, num_agents, seed)) is None):
+        if folder and set(os.listdir(folder)) <= RESTORED_FILES and not os.path.exists(
+                os.path.join(run_folder(args, *parent), "log.txt")):  # the sweep's log of a run
             shutil.rmtree(run_folder(args, *parent))
             print(f"{run_name(*parent)} was restored from the records without its model.pt, "
                   f"which {run_name(variant, num_agents, seed)} starts from: it trains again",
