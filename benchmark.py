@@ -19,10 +19,16 @@ At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained 
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
 of the same seed trained on 6 UAVs, evaluated on 6 and 9; a sweep runs it once that 3-UAV run is
 done, and --print-commands prints it only then. A run whose eval.json exists is skipped, so an
-interrupted sweep resumes where it stopped; a run that fails is reported with its log and the others
-go on. A run in progress in another sweep on this machine is left to it. Plots and the table are
-made from whatever runs have finished. The memory world's rows (the paper's two RNN claims where
-the targets are reported every 25 steps) train on 3 UAVs only and get a small table of their own.
+interrupted sweep resumes where it stopped (Ctrl-C stops the runs under way and starts no other);
+a run that fails is reported with its log and the others go on. A run in progress in another sweep
+on this machine is left to it. Plots and the table are made from whatever runs have finished.
+The memory world's rows (the paper's two RNN claims where the targets are reported every 25 steps)
+train on 3 UAVs only and get a small table of their own.
+
+A run's folder, <output-dir>/runs/<row>__n<N>__s<seed>__<tag>, is named by a hash of the Args
+it trains with, so a changed default, --quick's budget or another 3-UAV start makes a new folder,
+and yesterday's stays as it was: no mode deletes, moves or writes over a file it did not write,
+but --results' report and records, the table and plots, and the eval.json --re-evaluate renews.
 
 This file is the command line; benchmarking/ holds the rest, a file per job (its __init__ lists
 them).
@@ -30,17 +36,30 @@ them).
 
 import argparse
 import os
+import signal
 import sys
 import tempfile
 
+import env_wargame
 from benchmarking import cost, fail, memory, planners, report, rows, sweep, tables
 from training_run import write_text
+
+PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set()}
+"""the modes that train nothing and read no run, and the flags each reads"""
 
 
 def count(text):
     """An argparse type: a count of one or more."""
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return int(text)
+
+
+def uav_count(text):
+    """An argparse type: a number of UAVs the scripts take."""
+    most = env_wargame.MAX_AGENTS
+    if not text.isdigit() or not 1 <= int(text) <= most:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, {most}], got {text!r}")
     return int(text)
 
 
@@ -58,49 +77,76 @@ def parse_args(argv):
     add("--variants", nargs="+", default=list(rows.VARIANTS), choices=list(rows.VARIANTS),
         metavar="ROW", help=f"rows to run (Table 1, the memory world): {', '.join(rows.VARIANTS)}")
     add("--seeds", nargs="+", type=seed, default=[1, 2, 3])
-    add("--num-agents", nargs="+", type=count, default=[3],
+    add("--num-agents", nargs="+", type=uav_count, default=[3],
         help="UAV counts to train on (a graph row at scale: the curriculum on 6, evaluated on 9)")
     add("--seeds-at-scale", type=count, metavar="K",
         help="train only the first K seeds on UAV counts other than 3 (default: every seed)")
     add("--workers", type=count, default=os.cpu_count(), help="runs side by side (one core each)")
     add("--output-dir", default="benchmark", help="runs, plots and the table go here")
     add("--quick", action="store_true", help="a tiny budget per run: the pipeline, not results")
-    add("--print-commands", action="store_true",
-        help="print one command line per run not finished yet and stop")
-    add("--print-sbatch", action="store_true",
-        help="print a Slurm array job, one task per run not finished yet, and stop")
-    add("--report-only", action="store_true",
-        help="run nothing: curves, table and report from the runs finished so far (or elsewhere)")
-    add("--re-evaluate", action="store_true",
-        help="train nothing: evaluate each finished run's model.pt again with the scripts as they "
-             "are now (new eval.json fields), then curves, table and report")
-    add("--update-cost", action="store_true",
-        help="train nothing: time one update round and acting alone for each script at each "
-             "--num-agents, one after the other, and print the table")
-    add("--memory-probe", action="store_true",
-        help="train nothing: scripted policies without memory against the oracle where the "
-             "targets are reported every k steps (--target-report-every), and print the table")
-    add("--planner-probe", action="store_true",
-        help="train nothing: the oracle's controller with the choice of targets made by the "
-             "optimal matching, a greedy central planner or a local rule, and print the table")
+    mode = parser.add_mutually_exclusive_group().add_argument  # a sweep, or one of these
+    mode("--print-commands", action="store_true",
+         help="print one command line per run not finished yet and stop")
+    mode("--print-sbatch", action="store_true",
+         help="print a Slurm array job, one task per run not finished yet, and stop")
+    mode("--report-only", action="store_true",
+         help="run nothing: curves, table and report from the runs finished so far (or "
+              "elsewhere)")
+    mode("--re-evaluate", action="store_true",
+         help="train nothing: evaluate each finished run's model.pt again with the scripts as "
+              "they are now (new eval.json fields), then curves, table and report")
+    mode("--update-cost", action="store_true",
+         help="train nothing: time one update round and acting alone for each script at each "
+              "--num-agents, one after the other, and print the table")
+    mode("--memory-probe", action="store_true",
+         help="train nothing: scripted policies without memory against the oracle where the "
+              "targets are reported every k steps (--target-report-every), and print the table")
+    mode("--planner-probe", action="store_true",
+         help="train nothing: the oracle's controller with the choice of targets made by the "
+              "optimal matching, a greedy central planner or a local rule, and print the table")
     add("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     args = parser.parse_args(argv)
+    for probe, reads in PROBES.items():
+        unread = [f"--{name.replace('_', '-')}" for name, value in vars(args).items()
+                  if name != probe and name not in reads and value != parser.get_default(name)]
+        if getattr(args, probe) and unread:
+            flags = ", ".join(f"--{name.replace('_', '-')}" for name in sorted(reads))
+            fail(f"--{probe.replace('_', '-')} reads no run and none of {', '.join(unread)}: "
+                 "give it alone" + f" or with {flags}" * bool(reads))
     for name in ("variants", "seeds", "num_agents"):
         given = getattr(args, name)
         repeated = sorted({str(v) for v in given if given.count(v) > 1})
         if repeated:
             fail(f"--{name.replace('_', '-')} names {', '.join(repeated)} more than once: each "
                  "run of the plan is one row, seed and UAV count")
-    if os.path.exists(args.output_dir) and not os.path.isdir(args.output_dir):
-        fail(f"--output-dir {args.output_dir} is a file, not a folder for the runs")
+    writable_folder(args.output_dir)
     if args.results:
         writable_file(args.results)
     return args
 
 
+def writable_folder(path):
+    """--output-dir names a folder, or one this process can make (the nearest folder above it that
+    exists is a writable folder), or the sweep stops here with one sentence."""
+    if not path:
+        fail("--output-dir is empty: give a folder for the runs, e.g. benchmark")
+    if os.path.islink(path) and not os.path.exists(path):
+        fail(f"--output-dir {path} is a link to {os.readlink(path)}, which does not exist")
+    if os.path.exists(path) and not os.path.isdir(path):
+        fail(f"--output-dir {path} is a file, not a folder for the runs")
+    above = os.path.abspath(path)
+    while not os.path.exists(above):
+        above = os.path.dirname(above)
+    if not os.path.isdir(above):
+        fail(f"--output-dir {path} cannot be made: {above} is a file")
+    if not os.access(above, os.W_OK | os.X_OK):
+        fail(f"--output-dir {path} cannot be written: permission denied in {above}")
+
+
 def writable_file(path):
-    """--results names a file this process can write, in a folder that exists (checked by writing
-    a scratch file beside it), or the sweep stops here with one sentence."""
+    """--results names a text file this process can write, in a folder that exists (checked by
+    writing a scratch file beside it) beside a results/ folder for its plots and records, or the
+    sweep stops here with one sentence."""
     if os.path.isdir(path):
         fail(f"--results {path} is a folder: give the report's file name, e.g. RESULTS.md")
     folder = os.path.dirname(os.path.abspath(path))
@@ -111,6 +157,17 @@ def writable_file(path):
         fail(f"--results {path} cannot be written: {error.strerror or error}")
     if os.path.exists(path) and not os.access(path, os.W_OK):
         fail(f"--results {path} cannot be written: permission denied")
+    beside = os.path.join(folder, "results")
+    if os.path.exists(beside) and not os.path.isdir(beside):
+        fail(f"--results {path} cannot be written: its plots and records go in {beside}, which "
+             "is a file")
+    if os.path.exists(path):  # its hand-written Reading is kept, so it is read first
+        try:
+            with open(path, encoding="utf-8") as f:
+                f.read()
+        except (OSError, UnicodeDecodeError) as error:
+            fail(f"--results {path} cannot be read as text ({error.__class__.__name__}): its "
+                 "Reading would be kept from it; move it away or name another file")
 
 
 def main(argv=None):
@@ -126,12 +183,8 @@ def main(argv=None):
     if args.planner_probe:
         print(planners.planner_table())
         return 0
-    if not (args.report_only or args.re_evaluate):  # a run of yesterday's defaults runs again
-        sweep.set_aside_stale(args, plan)
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
-    if not (args.report_only or args.re_evaluate):  # the records hold no model.pt to start from
-        sweep.train_restored_parents_again(args, plan)
     if args.print_sbatch or args.print_commands:
         sweep.print_commands(args, plan, argv)
         return 0
@@ -147,6 +200,11 @@ def main(argv=None):
         failed = sweep.in_parallel(args, sweep.re_evaluate, with_model, "re-evaluate")
     else:
         failed = sweep.sweep(args, plan)
+    if sweep.stopped:
+        print(f"benchmark.py: stopped by {signal.Signals(sweep.stopped[0]).name}: the runs under "
+              "way saved their model.pt and stopped, no other run started; the same command goes "
+              "on from there", file=sys.stderr)
+        return 130
     os.makedirs(args.output_dir, exist_ok=True)
     for name, variants in report.FIGURES.items():
         report.plot_curves(args, args.seeds, os.path.join(args.output_dir, name),

@@ -799,6 +799,13 @@ def _main():
     args = parser.parse_args()
     if not 1 <= args.episodes <= MAX_COPIES:
         _fail(f"--episodes must be in [1, {MAX_COPIES}], got {args.episodes}")
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = {*FigureCanvasBase.get_supported_filetypes(), "gif"}
+    extension = os.path.splitext(args.picture)[1].lstrip(".")
+    if extension and extension.lower() not in formats:
+        _fail(f"--picture {args.picture}: {extension!r} is not a picture format matplotlib writes "
+              f"(one of {', '.join(sorted(formats))})")
     if os.path.isdir(args.picture):
         _fail(f"--picture {args.picture} is a folder: give the picture's file name, e.g. "
               f"{os.path.join(args.picture, 'env_demo.png')}")

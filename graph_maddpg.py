@@ -280,7 +280,7 @@ if __name__ == "__main__":
             # One network serves every i (theta_i = theta), so the losses average over the UAVs
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
-            while steps_since_update >= args.update_every:
+            while steps_since_update >= args.update_every and not run.stop_requested():
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}

@@ -49,6 +49,21 @@ NOT_COMPUTED = torch.tensor(float("nan"))
 progress.csv shows nan, and the divergence check reads only the losses the run computed"""
 
 
+def interrupted_quietly(kind, value, traceback):
+    """sys.excepthook: Ctrl-C before a run notes its signals (reading a checkpoint, building the
+    world, where nothing is written yet) ends in one line and exit status 130, as a stop later
+    does; other errors as usual."""
+    if not issubclass(kind, KeyboardInterrupt):
+        return sys.__excepthook__(kind, value, traceback)
+    print(f"{os.path.basename(sys.argv[0])}: stopped by Ctrl-C", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)  # an excepthook cannot choose the exit status
+
+
+sys.excepthook = interrupted_quietly
+
+
 # ---------------------------------------------------------------------- the command line
 def refuse(variant, message):
     """Bad input ends a script with one sentence and exit status 2, never a traceback."""
@@ -85,6 +100,8 @@ def requirement(name, kind, value):
         return None if type(value) is int and value >= 1 else "a positive integer"
     if not (type(value) in (int, float) and math.isfinite(value) and value >= 0):
         return "a finite non-negative number"
+    if name == "max_grad_norm" and value == 0:  # a clip at 0 scales every gradient to 0
+        return "a finite positive number"
     if name in ("tau", "noise_decay_fraction") and not 0 < value <= 1:  # they divide or mix
         return "in (0, 1]"
     return "in [0, 1]" if name == "gamma" and value > 1 else None
@@ -181,16 +198,49 @@ def load_checkpoint(path, variant, modules=None):
         refuse(variant, f"{path} was trained by {saved['variant']}.py, not {variant}.py: use "
                         "that script")
     for name, module in (modules or {}).items():
-        if not all(torch.isfinite(t).all() for t in tensors(saved.get(name))):
-            refuse(variant, f"{path} holds non-finite values in its {name}: a diverged run's")
+        problem = tensors_problem(saved.get(name))
+        if problem:
+            refuse(variant, f"{path} holds {problem} in its {name}, not weights these scripts "
+                            "write")
         try:
-            module.load_state_dict(saved[name])
+            if isinstance(module, torch.optim.Optimizer):
+                module.load_state_dict(moments(module, saved[name]))
+            else:
+                module.load_state_dict(saved[name])
             fits = not isinstance(module, torch.optim.Optimizer) or moments_fit(module)
         except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError):
             fits = False
         if not fits:
             refuse(variant, f"the {name} in {path} does not fit what these arguments build")
     return saved
+
+
+ADAM_MOMENTS = {"step", "exp_avg", "exp_avg_sq"}
+"""what a checkpoint gives an Adam of each parameter; its settings (lr, betas, eps, ...) are the
+script's own, as a checkpoint's could make the first step fail or train the wrong way"""
+
+
+def moments(optimizer, saved):
+    """A state dict for `optimizer`: its own param_groups, and each parameter's Adam moments and
+    step count from the saved one, matched to the parameters as torch matches them (by position
+    in the groups). Raises ValueError when they are not moments and a count of these groups."""
+    own = optimizer.state_dict()["param_groups"]
+    groups, state = saved["param_groups"], saved["state"]
+    if not (isinstance(groups, list) and len(groups) == len(own) and isinstance(state, dict)
+            and all(len(g["params"]) == len(o["params"]) for g, o in zip(groups, own))):
+        raise ValueError("not the groups of these parameters")
+    index = {old: new for g, o in zip(groups, own) for old, new in zip(g["params"], o["params"])}
+    for each in state.values():
+        if not (isinstance(each, dict) and each.keys() == ADAM_MOMENTS
+                and all(isinstance(t, torch.Tensor) and t.is_floating_point()
+                        for t in each.values())):
+            raise ValueError("not Adam's moments")
+        step = each["step"]
+        if step.numel() != 1 or step.item() < 0 or step.item() != round(step.item()):
+            raise ValueError("a step that is not a count")
+        if (each["exp_avg_sq"] < 0).any():  # its square root divides the step
+            raise ValueError("a negative second moment")
+    return {"state": {index[k]: v for k, v in state.items()}, "param_groups": own}
 
 
 def moments_fit(optimizer):
@@ -205,6 +255,23 @@ def moments_fit(optimizer):
                 elif not isinstance(value, torch.Tensor) or value.shape != param.shape:
                     return False
     return True
+
+
+def tensors_problem(value):
+    """What makes the tensors inside a state dict unloadable, said as `what`, or None: a value
+    that is not finite (a diverged run's), one that is complex, sparse or on the meta device, or
+    a nest too deep to walk."""
+    try:
+        found = list(tensors(value))
+    except RecursionError:
+        return "values nested too deep for a state dict"
+    if any(t.layout != torch.strided or t.is_meta for t in found):
+        return "sparse or meta tensors"
+    if any(t.is_complex() for t in found):
+        return "complex values"
+    if not all(torch.isfinite(t).all() for t in found):
+        return "non-finite values (a diverged run's)"
+    return None
 
 
 def tensors(value):
@@ -269,7 +336,7 @@ def make_folder(output_dir, exp_name, seed, args):
     while not os.path.exists(parent):
         missing.append(parent)
         parent = os.path.dirname(parent)
-    run_dir, attempt = base, 1
+    run_dir, attempt, made = base, 1, []
     try:
         os.makedirs(output_dir, exist_ok=True)
         while True:
@@ -279,12 +346,13 @@ def make_folder(output_dir, exp_name, seed, args):
             except FileExistsError:
                 attempt += 1
                 run_dir = f"{base}__{attempt}"
+        made.append(run_dir)
+        write_json(os.path.join(run_dir, "args.json"), args)  # a full disk refuses it here
     except OSError:
-        for folder in missing:  # innermost first
+        for folder in made + missing:  # innermost first
             if os.path.isdir(folder) and not os.listdir(folder):
                 os.rmdir(folder)
         raise
-    write_json(os.path.join(run_dir, "args.json"), args)
     return run_dir
 
 
@@ -327,13 +395,8 @@ class TrainingRun:
         if args.eval_only:
             saved = load_checkpoint(args.checkpoint, variant, modules)
             self.trained_from = saved["args"].get("init_from", "")
-        elif args.init_from:  # Adam's moments too: a fresh Adam's first steps are lr-sized
-            optimizers = [m for m in modules.values() if isinstance(m, torch.optim.Optimizer)]
-            rates = [[group["lr"] for group in o.param_groups] for o in optimizers]
-            saved = load_checkpoint(args.init_from, variant, modules)
-            for optimizer, lrs in zip(optimizers, rates):  # the rates of this run, not the saved
-                for group, lr in zip(optimizer.param_groups, lrs):
-                    group["lr"] = lr
+        elif args.init_from:  # Adam's moments too (a fresh Adam's first steps are lr-sized),
+            saved = load_checkpoint(args.init_from, variant, modules)  # with this run's lr
             if saved["args"]["num_agents"] == args.num_agents:  # go on where that run stopped
                 self.done_before = tuple(saved["trained_for"])
                 self.rows_before = earlier_rows(args.init_from, self.done_before[0])
@@ -359,13 +422,16 @@ class TrainingRun:
         pymunk's C callbacks would be lost, and the run would go on)."""
         self.run_dir = self.run_dir or make_run_folder(self.args, self.variant)
         self.progress_path = os.path.join(self.run_dir, "progress.csv")
-        self.file = open(self.progress_path, "w", newline="")
-        self.writer = csv.writer(self.file)
         returns = [f"return_agent_{i}" for i in range(self.args.num_agents)]
         header = PROGRESS_COLUMNS[:3] + returns + PROGRESS_COLUMNS[3:]
-        self.writer.writerow(header)
         rows = [row for row in self.rows_before if row.keys() == set(header)]
-        self.writer.writerows([row[column] for column in header] for row in rows)
+        try:
+            self.file = open(self.progress_path, "w", newline="")
+            self.writer = csv.writer(self.file)
+            self.writer.writerow(header)
+            self.writer.writerows([row[column] for column in header] for row in rows)
+        except OSError as error:
+            self.unwritable(["progress.csv"], error)
         self.start = time.time()
         self.wall_before = float(rows[-1]["wall_time"]) if rows else 0.0
         self.logged_steps = self.done_before[1]  # env steps of the episodes progress.csv counts
@@ -373,6 +439,18 @@ class TrainingRun:
                         desc=self.variant, dynamic_ncols=True)
 
         self.handlers = note_signals(self.stop_signals)
+
+    def unwritable(self, names, error):
+        """A file of the run that could not be written (a full disk, a file size limit): the
+        script ends in one sentence, which says what is in the run folder."""
+        reason = (error.strerror if isinstance(error, OSError) and error.strerror
+                  else "the write failed: a full disk or a file size limit")  # torch's words
+        refuse(self.variant, f"cannot write {' and '.join(names)} in {self.run_dir} ({reason}); "
+                             "what was written before is there")
+
+    def stop_requested(self):
+        """Whether Ctrl-C or SIGTERM came: the update rounds of a step stop between rounds."""
+        return bool(self.stop_signals)
 
     def should_stop(self, actions, losses=()):
         """Whether training stops here: Ctrl-C or SIGTERM came, or an action, or a loss that this
@@ -387,13 +465,18 @@ class TrainingRun:
         wall = time.time() - self.start
         sps = int((global_step - self.done_before[1]) / wall)
         team_return = tally.returns[:, 0].mean()
-        self.writer.writerow([episodes, global_step, f"{team_return:.4f}",
-                              *[f"{r:.4f}" for r in tally.returns.mean(axis=0)],
-                              f"{tally.collisions.mean():.4f}", f"{tally.detections.mean():.4f}",
-                              f"{tally.success.mean():.4f}",
-                              *[f"{loss.item():.6f}" for loss in losses], sps,
-                              f"{self.wall_before + wall:.2f}"])
-        self.file.flush()
+        try:
+            self.writer.writerow([episodes, global_step, f"{team_return:.4f}",
+                                  *[f"{r:.4f}" for r in tally.returns.mean(axis=0)],
+                                  f"{tally.collisions.mean():.4f}",
+                                  f"{tally.detections.mean():.4f}", f"{tally.success.mean():.4f}",
+                                  *[f"{loss.item():.6f}" for loss in losses], sps,
+                                  f"{self.wall_before + wall:.2f}"])
+            self.file.flush()
+        except OSError as error:
+            self.bar.close()
+            give_back(self.handlers)
+            self.unwritable(["progress.csv"], error)
         self.logged_steps = global_step
         self.bar.update(episodes - self.bar.n)
         self.bar.set_postfix(team_return=f"{team_return:.1f}",
@@ -404,17 +487,28 @@ class TrainingRun:
         Ctrl-C or SIGTERM the script ends here (exit 130), after a divergence with one sentence.
         The env steps saved are those of the logged episodes: a resumed run goes on from them, as
         the steps of an episode a stop cut short are not in progress.csv."""
-        global_step = self.logged_steps
+        global_step, unwritten = self.logged_steps, []
         self.bar.close()
-        self.file.close()
         model_path = os.path.join(self.run_dir, "model.pt")
+        try:
+            self.file.close()
+        except OSError as error:
+            unwritten.append(("progress.csv", error))
         if not self.diverged:  # networks with NaN or inf weights are not worth a model.pt
             state = {"variant": self.variant, "args": dataclasses.asdict(self.args),
                      "trained_for": (episodes, global_step, update_rounds)}
             state |= {name: module.state_dict() for name, module in self.modules.items()}
-            write_atomically(model_path, lambda tmp: torch.save(state, tmp))
-        plot_progress(self.progress_path, os.path.join(self.run_dir, "learning_curve.png"))
+            try:  # torch says a full disk with a RuntimeError
+                write_atomically(model_path, lambda tmp: torch.save(state, tmp))
+            except (OSError, RuntimeError) as error:
+                unwritten.append(("model.pt", error))
+        try:
+            plot_progress(self.progress_path, os.path.join(self.run_dir, "learning_curve.png"))
+        except OSError as error:
+            unwritten.append(("learning_curve.png", error))
         give_back(self.handlers)
+        if unwritten:
+            self.unwritable([name for name, _ in unwritten], unwritten[0][1])
         if self.diverged:
             refuse(self.variant, f"training diverged by update round {update_rounds} (a "
                                  f"non-finite loss or action): no model saved, progress.csv and "
@@ -438,6 +532,8 @@ class TrainingRun:
         try:
             return evaluate(self.run_dir, self.policy_factory, self.args, self.variant,
                             self.trained_from, stop=lambda: bool(signals))
+        except OSError as error:  # eval.json or a picture
+            self.unwritable(["the evaluation's files"], error)
         except KeyboardInterrupt:
             name = signal.Signals(signals[0]).name if signals else "SIGINT"
             print(f"{self.variant}.py: evaluation stopped by {name}: no eval.json written in "
@@ -461,9 +557,10 @@ def give_back(handlers):
 
 
 def earlier_rows(checkpoint, episodes):
-    """The rows of the progress.csv beside a checkpoint, up to its episode count: the start of a
-    resumed run's progress.csv; none when there is no such file or it cannot be read."""
-    path = os.path.join(os.path.dirname(checkpoint), "progress.csv")
+    """The rows of the progress.csv beside a checkpoint (beside the file a link names), up to its
+    episode count: the start of a resumed run's progress.csv; none when there is no such file or it
+    cannot be read."""
+    path = os.path.join(os.path.dirname(os.path.realpath(checkpoint)), "progress.csv")
     try:
         with open(path, newline="") as f:
             return [row for row in csv.DictReader(f) if int(row["episode"]) <= episodes]

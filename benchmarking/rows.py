@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import functools
 import glob
+import hashlib
 import json
 import math
 import os
@@ -76,8 +77,29 @@ def run_name(variant, num_agents, seed):
 
 
 def run_folder(args, variant, num_agents, seed):
-    """The folder of one run of the plan; the script makes its own run folder inside it."""
-    return os.path.join(args.output_dir, "runs", run_name(variant, num_agents, seed))
+    """The folder of one run of the plan, `<run name>__<tag>`: the tag is a short hash of what the
+    run trains with (defining_args), so that a run of yesterday's defaults, of --quick's budget or
+    from another 3-UAV run has a folder of its own, which no sweep touches again. The script makes
+    its own run folder inside it."""
+    defining = json.dumps(defining_args(args, variant, num_agents, seed), sort_keys=True)
+    tag = hashlib.sha256(defining.encode()).hexdigest()[:8]
+    return os.path.join(args.output_dir, "runs", f"{run_name(variant, num_agents, seed)}__{tag}")
+
+
+NOT_TRAINING = {*training_run.RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
+"""the Args that say which run of a row it is (the run's name has its seed and N), where it
+writes, or how it ran (threads, device, GIF): the rest define what it trained"""
+
+
+def defining_args(args, variant, num_agents, seed):
+    """What a run of the plan trains with: its row's Args with the plan's flags as the script reads
+    them today, less NOT_TRAINING; and for a stage at scale, the folder of the 3-UAV run it starts
+    from."""
+    today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
+    defining = {k: v for k, v in today.items() if k not in NOT_TRAINING}
+    if num_agents != 3 and curriculum(variant):
+        defining["starts_from"] = os.path.basename(run_folder(args, variant, 3, seed))
+    return defining
 
 
 EVAL_FIELDS = {"num_agents", "team_return", "normalized_score", "success_rate",
@@ -94,9 +116,9 @@ _said = set()  # run folders that could not be read, said once each
 
 
 def finished(folder):
-    """The run's folder (the script's own sub-folder) once its eval.json and progress.csv can be
-    read, else None. One that cannot is said once on stderr and counts as not finished, so that it
-    runs again."""
+    """The run's folder (the script's own sub-folder) once its eval.json, args.json and
+    progress.csv can be read, else None. One that cannot is said once on stderr and counts as not
+    finished, so that it runs again."""
     done = sorted(glob.glob(os.path.join(folder, "*", "eval.json")))
     if not done:
         return None
@@ -109,16 +131,20 @@ def finished(folder):
 
 
 def unreadable(run_dir):
-    """What is wrong with a finished run's eval.json or progress.csv, or None."""
+    """What is wrong with a finished run's eval.json, args.json or progress.csv, or None."""
     try:
         with open(os.path.join(run_dir, "eval.json")) as f:
             evaluation = json.load(f)
+        with open(os.path.join(run_dir, "args.json")) as f:
+            trained_with = json.load(f)
         with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
             rows = list(csv.DictReader(f))
     except FileNotFoundError as error:
         return f"no {os.path.basename(error.filename)}"
     except (OSError, ValueError, csv.Error) as error:  # JSON's and UTF-8's errors are ValueErrors
         return f"cannot read its files ({error.__class__.__name__})"
+    if not isinstance(trained_with, dict):
+        return f"its args.json holds a JSON {type(trained_with).__name__}, not a run's Args"
     if not isinstance(evaluation, dict) or not EVAL_FIELDS <= evaluation.keys():
         return "its eval.json lacks a field of " + ", ".join(sorted(EVAL_FIELDS))
     by_n = evaluation["by_num_agents"]

@@ -1,11 +1,20 @@
 """Running the plan: the runs not finished yet, a few at a time, each a script in a subprocess of
 its own; resuming (a finished run is skipped, a run alive in another sweep is left to it, and the
 records in results/runs.json stand in for run folders on a fresh clone); the cluster hand-off
-(--print-commands, --print-sbatch); and --re-evaluate."""
+(--print-commands, --print-sbatch); and --re-evaluate.
+
+The sweep creates and never destroys: a run folder is named by what it trains with
+(rows.run_folder), so a changed default makes a new folder instead of moving an old one; records are
+restored only into folders that do not exist yet; the sweep's own files in a run folder (its log,
+its running marker) are new files beside any earlier ones. Only --re-evaluate replaces a file it
+did not write, the eval.json it is asked to refresh."""
 
 import concurrent.futures
 import csv
+import datetime
+import functools
 import glob
+import itertools
 import json
 import math
 import os
@@ -13,22 +22,24 @@ import platform
 import re
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 from tqdm import tqdm
 
 from benchmarking import fail
-from benchmarking.rows import (VARIANTS, command, curriculum, finished, plan_flags, run_folder,
-                               run_name, script_path, starts_from, training_args)
-from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
+from benchmarking.rows import (NOT_TRAINING, VARIANTS, command, curriculum, finished, model_of,
+                               plan_flags, run_folder, run_name, script_path, starts_from,
+                               training_args)
+from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
                           write_json, write_text)
 
 RUNNING = "running.pid"
-"""a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone"""
+"""a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone; a
+marker a killed sweep left stays, and the next is running-2.pid beside it (new_file)"""
 RECORDS = "runs.json"
 """beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
 committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
@@ -37,8 +48,10 @@ RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
 """the progress.csv columns that the curves and the table read"""
 RECORDED_ROWS = 200
 """the most rows of a run's curve the records keep (binned)"""
-RESTORED_FILES = {"args.json", "progress.csv", "eval.json"}
-"""what restore_records writes of a run: no model.pt"""
+LATEST_TIME = datetime.datetime(2100, 1, 1, tzinfo=datetime.timezone.utc).timestamp()
+"""a record's finished_at is a time from 1970 to this one (a file's time and a date can be both)"""
+stopped = []
+"""the signals (Ctrl-C, SIGTERM) that came while runs were under way: no run starts after one"""
 
 
 def read_json(path):
@@ -102,8 +115,8 @@ def record_problem(record):
     if not isinstance(record, dict) or not RECORD_FIELDS <= record.keys():
         return f"lacks a field of {', '.join(sorted(RECORD_FIELDS))}"
     when, folder, progress = record["finished_at"], record["folder"], record["progress"]
-    if type(when) not in (int, float) or not math.isfinite(when):
-        return f"has a finished_at that is not a time ({when!r})"
+    if type(when) not in (int, float) or not (math.isfinite(when) and 0 <= when < LATEST_TIME):
+        return f"has a finished_at that is not a time from 1970 to 2100 ({when!r})"
     if not (isinstance(folder, str) and re.fullmatch(r"[\w.-]+", folder) and folder.strip(".")):
         return f"names a folder that is not a plain name inside the run's ({folder!r})"
     if not (isinstance(record["args"], dict) and isinstance(record["eval"], dict)):
@@ -149,50 +162,44 @@ def save_records(args, plan):
 
 
 def restore_records(args, plan):
-    """Write a run folder (eval.json, args.json, the recorded progress rows; no model.pt) for each
-    run of the plan that the records hold and this machine has not finished."""
+    """A run folder (eval.json, args.json, the recorded progress rows; no model.pt) for each run of
+    the plan that the records hold, trained with its row's Args of today, and whose folder does not
+    exist here: a folder that does (finished, interrupted, running, anyone's) is not written into.
+    Each is made whole under a temporary name, then renamed into place."""
     records = load_records(records_path(args))
     for p in plan:
-        name = run_name(*p)
+        name, folder = run_name(*p), run_folder(args, *p)
         record = records.get(name)
-        if record is None or finished(run_folder(args, *p)) or running_elsewhere(
-                run_folder(args, *p)):  # the run that will finish there is the one to report
+        if record is None or os.path.lexists(folder):
             continue
         apart = trained_apart(args, record["args"], *p)
         if apart:
             print(f"{records_path(args)}: {name} trained with other arguments than its row's "
                   f"today ({', '.join(apart)}): its run runs again", file=sys.stderr)
             continue
-        folder = os.path.join(run_folder(args, *p), record["folder"])
-        os.makedirs(folder, exist_ok=True)
-        write_json(os.path.join(folder, "args.json"), record["args"])
-        def write_progress(tmp):
-            with open(tmp, "w", newline="") as f:
-                csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+        os.makedirs(os.path.dirname(folder), exist_ok=True)
+        scratch = tempfile.mkdtemp(prefix=f".{name}.restoring-", dir=os.path.dirname(folder))
+        try:
+            write_record(os.path.join(scratch, record["folder"]), record)
+            os.chmod(scratch, 0o755)  # as a folder os.makedirs makes, not mkdtemp's 0o700
+            os.rename(scratch, folder)
+        finally:
+            if os.path.isdir(scratch):
+                shutil.rmtree(scratch)  # this call's own scratch folder
 
-        write_atomically(os.path.join(folder, "progress.csv"), write_progress)
-        write_json(os.path.join(folder, "eval.json"), record["eval"])
-        os.utime(os.path.join(folder, "eval.json"), (record["finished_at"],) * 2)
 
+def write_record(run_dir, record):
+    """A recorded run's files in a new folder run_dir."""
+    os.makedirs(run_dir)
+    write_json(os.path.join(run_dir, "args.json"), record["args"])
 
-def train_restored_parents_again(args, plan):
-    """A run at scale starts from its 3-UAV run's model.pt, which the records do not hold: on a
-    fresh clone, each 3-UAV run of the plan that a run at scale not finished yet starts from, and
-    that is only a restoration (the files restore_records writes, no model.pt), is removed, said
-    in one sentence, and trains again before its run at scale. Nothing is lost: the restoration
-    was written from its record."""
-    for variant, num_agents, seed in plan:
-        parent = (variant, 3, seed)
-        if (parent not in plan or starts_from(args, variant, num_agents, seed) != ""
-                or finished(run_folder(args, variant, num_agents, seed))):
-            continue  # from scratch, from a model.pt here, or finished
-        folder = finished(run_folder(args, *parent))
-        if folder and set(os.listdir(folder)) <= RESTORED_FILES and not os.path.exists(
-                os.path.join(run_folder(args, *parent), "log.txt")):  # the sweep's log of a run
-            shutil.rmtree(run_folder(args, *parent))
-            print(f"{run_name(*parent)} was restored from the records without its model.pt, "
-                  f"which {run_name(variant, num_agents, seed)} starts from: it trains again",
-                  file=sys.stderr)
+    def write_progress(tmp):
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows([RECORDED_COLUMNS, *record["progress"]])
+
+    write_atomically(os.path.join(run_dir, "progress.csv"), write_progress)
+    write_json(os.path.join(run_dir, "eval.json"), record["eval"])
+    os.utime(os.path.join(run_dir, "eval.json"), (record["finished_at"],) * 2)
 
 
 def trained_apart(args, recorded, variant, num_agents, seed):
@@ -203,9 +210,8 @@ def trained_apart(args, recorded, variant, num_agents, seed):
     (its seed, N, where it writes) and how it ran (threads, device, GIF) is not compared."""
     recorded = WORLD_BEFORE_ITS_OPTIONS | recorded
     today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
-    own = {*RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
     apart = [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
-             for k, v in today.items() if k not in own and recorded.get(k) != v]
+             for k, v in today.items() if k not in NOT_TRAINING and recorded.get(k) != v]
     if num_agents != 3 and curriculum(variant):
         parent = finished(run_folder(args, variant, 3, seed))  # trained here, or restored
         started = os.path.basename(os.path.dirname(recorded.get("init_from") or ""))
@@ -215,61 +221,103 @@ def trained_apart(args, recorded, variant, num_agents, seed):
     return apart
 
 
-def set_aside_stale(args, plan):
-    """Move each finished run of the plan on this machine that trained with other Args than its
-    row's today (trained_apart) to <run folder>.stale-<time>, said in one sentence: its run then
-    runs again, and nothing reads it as today's, while the old run stays on disk."""
-    for p in plan:
-        folder = finished(run_folder(args, *p))
-        apart = folder and trained_apart(args, read_json(os.path.join(folder, "args.json")), *p)
-        if apart:
-            aside = f"{run_folder(args, *p)}.stale-{time.strftime('%Y%m%d-%H%M%S')}"
-            os.replace(run_folder(args, *p), aside)
-            print(f"{folder} trained with other arguments than its row's today "
-                  f"({', '.join(apart)}): moved to {aside}, its run runs again", file=sys.stderr)
-
-
 # ---------------------------------------------------------------------- running
 def running_elsewhere(folder):
-    """True while the run in this folder is alive in another sweep: its marker names a live PID on
-    this machine. A marker written on another machine counts as alive, since its PID cannot be
-    checked from here."""
+    """True while the run in this folder is alive in another sweep: one of its markers names a
+    live PID on this machine. A marker written on another machine counts as alive, since its PID
+    cannot be checked from here."""
+    return any(marker_alive(path) for path in glob.glob(os.path.join(folder, "running*.pid")))
+
+
+def marker_alive(path):
     try:
-        with open(os.path.join(folder, RUNNING)) as f:
+        with open(path) as f:
             host, pid = f.read().split()
         if host == platform.node():
             os.kill(int(pid), 0)  # signal 0 checks that the process exists and sends nothing
-    except (OSError, ValueError):  # no marker, an unreadable one, or its process is gone
+    except (OSError, ValueError, OverflowError):  # unreadable, not `host pid`, or the run is gone
         return False
     return True
 
 
-def run(args, variant, num_agents, seed):
+def new_file(folder, name):
+    """A file of this name in `folder` made and opened for writing, or NAME-2.EXT, NAME-3.EXT, ...
+    beside it when that name is taken: the sweep writes over no file."""
+    stem, extension = os.path.splitext(name)
+    for attempt in itertools.count(1):
+        path = os.path.join(folder, name if attempt == 1 else f"{stem}-{attempt}{extension}")
+        try:
+            return open(path, "x")
+        except (FileExistsError, IsADirectoryError):
+            continue
+
+
+def still_to_run(args, plan):
+    """(the runs of the plan this machine has to run, those of them that run again though they
+    finished, the runs alive in another sweep). A finished 3-UAV run without its model.pt (restored
+    from the records) runs again while a stage of the plan has still to start from it; its
+    restored folder stays beside the new run."""
+    elsewhere = [p for p in plan if running_elsewhere(run_folder(args, *p))]
+    stages = [(v, n, s) for v, n, s in plan if n != 3 and curriculum(v)
+              and (v, 3, s) in plan and (v, n, s) not in elsewhere
+              and not finished(run_folder(args, v, n, s))]
+    again = {(v, 3, s) for v, _, s in stages if not model_of(run_folder(args, v, 3, s))
+             and finished(run_folder(args, v, 3, s))}
+    todo = [p for p in plan if p not in elsewhere
+            and (p in again or not finished(run_folder(args, *p)))]
+    return todo, again - set(elsewhere), elsewhere
+
+
+def run(args, variant, num_agents, seed, again=frozenset()):
     """The run's exit code, or None when it finished or started in another sweep since this one
-    began."""
+    began, or a signal stopped the sweep before it started. A run in `again` runs though it has
+    finished (a restored 3-UAV run that a stage starts from)."""
     folder = run_folder(args, variant, num_agents, seed)
-    if finished(folder) or running_elsewhere(folder):
+    done = finished(folder) and (variant, num_agents, seed) not in again
+    if stopped or done or running_elsewhere(folder):
         return variant, num_agents, seed, None, None
     os.makedirs(folder, exist_ok=True)
-    marker = os.path.join(folder, RUNNING)
-    with open(os.path.join(folder, "log.txt"), "w") as log:
+    with new_file(folder, "log.txt") as log, new_file(folder, RUNNING) as marker:
         process = subprocess.Popen(command(args, variant, num_agents, seed), stdout=log,
                                    stderr=log)
-        with open(marker, "w") as f:  # the child's PID: it outlives a sweep that was killed
-            f.write(f"{platform.node()} {process.pid}\n")
+        marker.write(f"{platform.node()} {process.pid}\n")  # the child's, which outlives a
+        marker.flush()  # killed sweep
+        running[process.pid] = process
+        if stopped:  # the signal came while it started
+            process.send_signal(stopped[0])
         code = process.wait()
-    os.remove(marker)
-    return variant, num_agents, seed, code, os.path.join(folder, "log.txt")
+        del running[process.pid]
+    os.remove(marker.name)  # this run's own marker
+    if stopped:  # the run stopped with the sweep: no failure
+        code = None
+    return variant, num_agents, seed, code, log.name
+
+
+running = {}
+"""the runs this sweep started, by PID, while they run: a signal to the sweep is passed on"""
+
+
+def stop(signum, frame):
+    """Ctrl-C or SIGTERM: the runs under way are told too (each saves its model.pt and stops), no
+    other run starts, and the sweep ends in one sentence."""
+    stopped.append(signum)
+    for process in list(running.values()):
+        try:
+            process.send_signal(signum)
+        except OSError:  # it ended meanwhile
+            pass
 
 
 def re_evaluate(args, variant, num_agents, seed):
     """Evaluate a finished run's model.pt again with the script as it is now (--eval-only), and put
     the new eval.json in the run's folder. The file keeps the training's time, which the report
     gives as when it finished."""
-    log_path = os.path.join(run_folder(args, variant, num_agents, seed), "re-evaluate.log")
     folder = finished(run_folder(args, variant, num_agents, seed))  # main passes runs with a model
+    if stopped:
+        return variant, num_agents, seed, None, None
     evaluation = os.path.join(folder, "eval.json")
-    with tempfile.TemporaryDirectory(dir=folder) as scratch, open(log_path, "w") as log:
+    with (tempfile.TemporaryDirectory(dir=folder) as scratch,
+          new_file(run_folder(args, variant, num_agents, seed), "re-evaluate.log") as log):
         checkpoint = os.path.abspath(os.path.join(folder, "model.pt"))
         code = subprocess.call([sys.executable, script_path(VARIANTS[variant][0]), "--eval-only",
                                 "--checkpoint", checkpoint, "--output-dir", scratch],
@@ -278,20 +326,26 @@ def re_evaluate(args, variant, num_agents, seed):
             trained_at = os.path.getmtime(evaluation)
             os.replace(glob.glob(os.path.join(scratch, "*", "eval.json"))[0], evaluation)
             os.utime(evaluation, (trained_at, trained_at))
-    return variant, num_agents, seed, code, log_path
+    return variant, num_agents, seed, (None if stopped else code), log.name
 
 
 def in_parallel(args, job, plan, what):
-    """job(args, *p) for each p of the plan, args.workers at a time; the failures, one line each."""
+    """job(args, *p) for each p of the plan, args.workers at a time; the failures, one line each.
+    Ctrl-C or SIGTERM stops it (stop)."""
     failed = []
-    with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(job, args, *p) for p in plan]
-        for done in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run",
-                         desc=what):
-            variant, num_agents, seed, code, log = done.result()
-            if code:
-                failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, "
-                              f"log in {log}")
+    handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+            jobs = [pool.submit(job, args, *p) for p in plan]
+            for done in tqdm(concurrent.futures.as_completed(jobs), total=len(jobs), unit="run",
+                             desc=what):
+                variant, num_agents, seed, code, log = done.result()
+                if code:
+                    failed.append(f"{variant}, N = {num_agents}, seed {seed}: exit code {code}, "
+                                  f"log in {log}")
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
     for line in failed:
         print(f"failed: {line}")
     return failed
@@ -300,24 +354,24 @@ def in_parallel(args, job, plan, what):
 def sweep(args, plan):
     """The runs not finished yet: those from scratch or from 3 UAVs' finished runs first, then
     those whose 3-UAV run this sweep made."""
-    todo = [p for p in plan if finished(run_folder(args, *p)) is None]
-    elsewhere = [p for p in todo if running_elsewhere(run_folder(args, *p))]
-    todo = [p for p in todo if p not in elsewhere]
+    todo, again, elsewhere = still_to_run(args, plan)
     workers = f"{args.workers} worker" + "s" * (args.workers > 1)
-    running = f"{len(elsewhere)} running in another sweep, " if elsewhere else ""
+    running_there = f"{len(elsewhere)} running in another sweep, " if elsewhere else ""
     print(f"{len(plan)} runs: {len(plan) - len(todo) - len(elsewhere)} finished before, "
-          f"{running}{len(todo)} to run on {workers}")
+          f"{running_there}{len(todo)} to run on {workers}")
     for p in elsewhere:
-        marker = os.path.join(run_folder(args, *p), RUNNING)
-        print(f"left to the other sweep: {marker} (delete it if that sweep is gone)")
+        print(f"left to the other sweep: {run_folder(args, *p)} (delete its running*.pid if that "
+              "sweep is gone)")
+    job = functools.partial(run, again=frozenset(again))
     later = [p for p in todo if starts_from(args, *p) == ""]
-    failed = in_parallel(args, run, [p for p in todo if p not in later], "benchmark")
-    if later:
-        failed += in_parallel(args, run, [p for p in later if starts_from(args, *p)],
+    failed = in_parallel(args, job, [p for p in todo if p not in later], "benchmark")
+    if later and not stopped:
+        failed += in_parallel(args, job, [p for p in later if starts_from(args, *p)],
                               "benchmark, from 3 UAVs")
     for variant, num_agents, seed in (p for p in later if starts_from(args, *p) == ""):
-        print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish, "
-              "or was restored from the records without its model.pt")
+        if not stopped:
+            print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not "
+                  "finish")
     return failed
 
 
@@ -325,14 +379,17 @@ def sweep(args, plan):
 def print_commands(args, plan, argv):
     """The runs not finished yet, as command lines (--print-commands) or as a Slurm array job
     (--print-sbatch); what is left out is said on stderr, so that stdout stays runnable."""
-    done = [p for p in plan if finished(run_folder(args, *p))]
-    waiting = [p for p in plan if p not in done and starts_from(args, *p) == ""]
+    todo, _, elsewhere = still_to_run(args, plan)
+    done = len(plan) - len(todo) - len(elsewhere)
+    waiting = [p for p in todo if starts_from(args, *p) == ""]
     if done:
-        print(f"{len(done)} runs finished before: not printed", file=sys.stderr)
+        print(f"{done} runs finished before: not printed", file=sys.stderr)
+    if elsewhere:
+        print(f"{len(elsewhere)} runs running in another sweep: not printed", file=sys.stderr)
     if waiting:
         print(f"{len(waiting)} runs start from 3-UAV runs that have not finished: print the "
               "commands again once they have", file=sys.stderr)
-    ready = [p for p in plan if p not in done and p not in waiting]
+    ready = [p for p in todo if p not in waiting]
     if ready and args.print_sbatch:
         print(sbatch_script(args, ready, argv))
     elif ready:
@@ -344,7 +401,9 @@ def sbatch_script(args, plan, argv):
     prints; --report-only then builds the table and the report from their folders."""
     cases = [f"  {i}) {shlex.join(command(args, *p, python='python'))} ;;"
              for i, p in enumerate(plan)]
-    report = shlex.join(["python", "benchmark.py", *[a for a in argv if a != "--print-sbatch"]])
+    collect = [a for a in argv  # the flag as typed: argparse also takes --print-sb, ...
+               if not (a.startswith("--print-s") and "--print-sbatch".startswith(a))]
+    report = shlex.join(["python", "benchmark.py", *collect])
     return "\n".join([
         "#!/bin/bash",
         "#SBATCH --job-name=graph-maddpg-benchmark",

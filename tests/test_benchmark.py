@@ -6,13 +6,16 @@ import csv
 import io
 import json
 import os
+import pathlib
 import platform
 import re
 import runpy
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -23,6 +26,13 @@ from benchmarking import claims, cost, memory, planners, report, rows, sweep, ta
 from conftest import ROOT
 
 ROWS = ["MADDPG", "GT on critic and actor"]
+
+
+def folder(out, variant, num_agents=3, seed=1, budget=("--quick",)):
+    """The folder of a run of the plan in --output-dir out, of the quick sweep by default
+    (rows.run_folder: its name says what it trains with)."""
+    args = benchmark.parse_args([*budget, "--output-dir", str(out)])
+    return pathlib.Path(rows.run_folder(args, variant, num_agents, seed))
 
 
 def run_sweep(out, *flags, variants=ROWS):
@@ -43,8 +53,8 @@ def test_quick_sweep_writes_runs_curves_and_table(quick):
     out, code, printed = quick
     assert code == 0
     for variant in ROWS:
-        folder = out / "runs" / f"{rows.slug(variant)}__n3__s1"
-        assert rows.finished(str(folder)) and not (folder / sweep.RUNNING).exists()
+        run = folder(out, variant)
+        assert rows.finished(str(run)) and not (run / sweep.RUNNING).exists()
     for name in report.FIGURES:
         assert (out / name).is_file()
     table = (out / "table.md").read_text()
@@ -54,10 +64,10 @@ def test_quick_sweep_writes_runs_curves_and_table(quick):
 
 def test_a_second_sweep_skips_finished_runs(quick):
     out, _, _ = quick
-    before = sorted(os.listdir(out / "runs" / "maddpg__n3__s1"))
+    before = sorted(os.listdir(folder(out, "MADDPG")))
     code, printed = run_sweep(out)
     assert code == 0 and "2 finished before, 0 to run" in printed
-    assert sorted(os.listdir(out / "runs" / "maddpg__n3__s1")) == before
+    assert sorted(os.listdir(folder(out, "MADDPG"))) == before
     # nor are they handed to GNU parallel or a Slurm array again
     for flag in ("--print-commands", "--print-sbatch"):
         stdout, stderr = io.StringIO(), io.StringIO()
@@ -68,13 +78,13 @@ def test_a_second_sweep_skips_finished_runs(quick):
 
 
 def test_a_second_sweep_leaves_a_run_in_progress_to_the_first(tmp_path):
-    folder = tmp_path / "runs" / "maddpg__n3__s1"
-    folder.mkdir(parents=True)
+    run = folder(tmp_path, "MADDPG")
+    run.mkdir(parents=True)
     # this test's process: alive
-    (folder / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    (run / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
     code, printed = run_sweep(tmp_path, variants=["MADDPG"])
     assert code == 0 and "0 finished before, 1 running in another sweep, 0 to run" in printed
-    assert sorted(os.listdir(folder)) == [sweep.RUNNING]
+    assert sorted(os.listdir(run)) == [sweep.RUNNING]
 
 
 def test_a_run_in_progress_is_not_restored_from_its_record(quick, tmp_path):
@@ -83,12 +93,12 @@ def test_a_run_in_progress_is_not_restored_from_its_record(quick, tmp_path):
     out, _, _ = quick
     (tmp_path / "results").mkdir()
     shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
-    folder = tmp_path / "runs" / "maddpg__n3__s1"
-    folder.mkdir(parents=True)
-    (folder / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    run = folder(tmp_path, "MADDPG")
+    run.mkdir(parents=True)
+    (run / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
     code, _ = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"), "--report-only",
                         variants=["MADDPG"])
-    assert code == 0 and sorted(os.listdir(folder)) == [sweep.RUNNING]
+    assert code == 0 and sorted(os.listdir(run)) == [sweep.RUNNING]
 
 
 def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resumes(
@@ -113,7 +123,7 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
     code, printed = run_sweep(tmp_path, "--num-agents", "3", "6", "--results",
                               str(tmp_path / "RESULTS.md"), variants=[row])
     assert code == 0 and "2 runs: 0 finished before, 2 to run" in printed
-    three, six = (str(tmp_path / "runs" / f"{rows.slug(row)}__n{n}__s1") for n in (3, 6))
+    three, six = (str(folder(tmp_path, row, n)) for n in (3, 6))
     with open(os.path.join(rows.finished(six), "args.json")) as f:
         assert json.load(f)["init_from"] == rows.model_of(three)
 
@@ -129,16 +139,16 @@ def test_a_marker_whose_process_is_gone_does_not_block_the_run(tmp_path):
 
 def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(quick, tmp_path):
     out, _, _ = quick
-    shutil.copytree(out / "runs" / "maddpg__n3__s1", tmp_path / "runs" / "maddpg__n3__s1")
-    folder = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
-    evaluation = os.path.join(folder, "eval.json")
+    shutil.copytree(folder(out, "MADDPG"), folder(tmp_path, "MADDPG"))
+    run_dir = rows.finished(str(folder(tmp_path, "MADDPG")))
+    evaluation = os.path.join(run_dir, "eval.json")
     with open(evaluation) as f:
         fresh = json.load(f)
     # an evaluation written before the scripts reported where the UAVs end
     with open(evaluation, "w") as f:
         json.dump({k: v for k, v in fresh.items() if k != "target_gap_at_end"}, f)
     os.utime(evaluation, (1e9, 1e9))
-    before = sorted(os.listdir(folder))
+    before = sorted(os.listdir(run_dir))
     # RMADDPG never ran
     code, _ = run_sweep(tmp_path, "--re-evaluate", variants=["MADDPG", "RMADDPG"])
     with open(evaluation) as f:
@@ -147,8 +157,8 @@ def test_re_evaluate_refreshes_eval_json_from_the_checkpoint_and_trains_nothing(
     # the same noise-free episodes, the same model
     assert again["team_return"] == fresh["team_return"]
     # no training, no scratch
-    assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(folder)) == before
-    assert not (tmp_path / "runs" / "rmaddpg__n3__s1").exists()
+    assert os.path.getmtime(evaluation) == 1e9 and sorted(os.listdir(run_dir)) == before
+    assert not (folder(tmp_path, "RMADDPG")).exists()
 
 
 def test_printed_commands_run(tmp_path):
@@ -158,7 +168,7 @@ def test_printed_commands_run(tmp_path):
     argv = shlex.split(lines[0])
     assert argv[:2] == ["python", "graph_maddpg.py"] and "--eval-num-agents" in argv
     done = subprocess.run([sys.executable, *argv[1:]], cwd=ROOT, capture_output=True)
-    assert done.returncode == 0 and rows.finished(str(tmp_path / "runs" / "graph__n3__s1"))
+    assert done.returncode == 0 and rows.finished(str(folder(tmp_path, "Graph")))
 
 
 def value_of(argv, flag):
@@ -199,8 +209,9 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     printed = [shlex.split(line) for line in stdout.getvalue().splitlines()]
     assert [value_of(argv, "--num-agents") for argv in printed] == ["3"]  # 6 and 9: one run
     assert "1 runs start from 3-UAV runs that have not finished" in stderr.getvalue()
-    three, six = (tmp_path / "runs" / f"{rows.slug(row)}__n{n}__s1" for n in (3, 6))
-    shutil.copytree(out / "runs" / three.name, three)
+    three = folder(tmp_path, row)
+    shutil.copytree(folder(out, row), three)
+    six = folder(tmp_path, row, 6)
     code, printed = run_sweep(tmp_path, *counts, variants=[row])
     assert code == 0 and "2 runs: 1 finished before, 1 to run" in printed
     with open(os.path.join(rows.finished(str(six)), "args.json")) as f:
@@ -227,7 +238,7 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
 
 @pytest.mark.parametrize("flags, message", [
     ("--seeds-at-scale 0", "--seeds-at-scale: must be a positive integer, got '0'"),
-    ("--num-agents 0", "--num-agents: must be a positive integer, got '0'"),
+    ("--num-agents 0", "--num-agents: must be an integer in [1, 64], got '0'"),
     ("--variants Bogus", "--variants: invalid choice: 'Bogus'"),
     ("--seeds -1", "--seeds: must be an integer in [0, 2**32), got '-1'"),
     ("--seeds 4294967296", "--seeds: must be an integer in [0, 2**32), got '4294967296'"),
@@ -241,9 +252,31 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     ("--variants MADDPG MADDPG", "--variants names MADDPG more than once"),
     ("--report-only --results {tmp}/R.md", "which does not exist and the records beside --results "
      "{tmp}/R.md hold no run of this plan"),
+    ("--num-agents 65", "--num-agents: must be an integer in [1, 64], got '65'"),
+    ("--update-cost --num-agents 65", "--num-agents: must be an integer in [1, 64], got '65'"),
+    ("--output-dir {tmp}/a-file/runs", "--output-dir {tmp}/a-file/runs cannot be made: "
+     "{tmp}/a-file is a file"),
+    ("--output-dir {tmp}/dangling", "--output-dir {tmp}/dangling is a link to {tmp}/nowhere, which "
+     "does not exist"),
+    ("--output-dir=", "--output-dir is empty"),
+    ("--results {tmp}/a-folder/R.md", "its plots and records go in {tmp}/a-folder/results, which "
+     "is a file"),
+    ("--results {tmp}/binary.md", "--results {tmp}/binary.md cannot be read as text "
+     "(UnicodeDecodeError)"),
+    ("--report-only --print-commands", "--print-commands: not allowed with argument --report-only"),
+    ("--planner-probe --quick --num-agents 6", "--planner-probe reads no run and none of "
+     "--num-agents, --output-dir, --quick: give it alone"),
+    ("--memory-probe --results {tmp}/R.md", "--memory-probe reads no run and none of --output-dir, "
+     "--results: give it alone"),
+    ("--update-cost --report-only", "--report-only: not allowed with argument --update-cost"),
 ])
 def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
     (tmp_path / "a-file").write_text("not a folder")
+    (tmp_path / "a-folder").mkdir()
+    (tmp_path / "a-folder" / "results").write_text("a file where the plots would go")
+    (tmp_path / "binary.md").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    os.symlink(tmp_path / "nowhere", tmp_path / "dangling")
+    before = snapshot(tmp_path)
     out = tmp_path / "out"
     fill = {"{tmp}": str(tmp_path), "{out}": str(out)}
     for key, value in fill.items():
@@ -254,7 +287,7 @@ def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_pat
         benchmark.main(flags.split())
     err = capsys.readouterr().err
     assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
-    assert sorted(os.listdir(tmp_path)) == ["a-file"]  # nothing made, nothing run
+    assert snapshot(tmp_path) == before  # nothing made, nothing run
 
 
 @pytest.mark.parametrize("field, apart", [("share_covered", "share_covered False against True"),
@@ -278,30 +311,25 @@ def test_a_record_of_other_arguments_is_reported_and_its_run_runs_again(field, a
                               [(row, 3, 1) for row in ROWS])  # the records are of a quick sweep
     assert (f"maddpg__n3__s1 trained with other arguments than its row's today ({apart}): its "
             "run runs again") in stderr.getvalue()
-    assert not rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
-    assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
+    assert not rows.finished(str(folder(tmp_path, "MADDPG")))
+    assert rows.finished(str(folder(tmp_path, "GT on critic and actor")))
 
 
-def test_a_run_on_this_machine_of_other_arguments_is_set_aside_and_runs_again(quick, tmp_path):
-    """A finished run folder whose args.json is not its row's today (trained before a default
-    changed) is moved beside its folder, said once, and counts as not finished, so its run runs
-    again; the runs of today's arguments stay."""
+def test_a_changed_default_makes_a_new_run_folder_and_leaves_the_old_one(quick, tmp_path,
+                                                                          monkeypatch):
+    """A run folder is named by what its run trains with: once a default changes (here the quick
+    budget's policy delay), the sweep runs the row again in a folder of its own, and yesterday's
+    run stays as it was, byte for byte."""
     out, _, _ = quick
     shutil.copytree(out / "runs", tmp_path / "runs")
-    (args_path,) = (tmp_path / "runs" / "maddpg__n3__s1").glob("*/args.json")
-    saved = json.loads(args_path.read_text())
-    del saved["policy_delay"]
-    args_path.write_text(json.dumps(saved))
-    stderr = io.StringIO()
-    with contextlib.redirect_stderr(stderr):
-        sweep.set_aside_stale(benchmark.parse_args(["--quick", "--output-dir", str(tmp_path)]),
-                              [(row, 3, 1) for row in ROWS])
-    assert "trained with other arguments than its row's today (no policy_delay against 2): " \
-           "moved to" in stderr.getvalue() and stderr.getvalue().count("\n") == 1
-    assert not rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
-    (aside,) = (tmp_path / "runs").glob("maddpg__n3__s1.stale-*")
-    assert rows.finished(str(aside))
-    assert rows.finished(str(tmp_path / "runs" / "gt_on_critic_and_actor__n3__s1"))
+    before, yesterday = snapshot(tmp_path), folder(tmp_path, "MADDPG")
+    monkeypatch.setattr(rows, "QUICK", [*rows.QUICK, "--policy-delay", "1"])
+    today = folder(tmp_path, "MADDPG")
+    assert today != yesterday and today.name.startswith("maddpg__n3__s1__")
+    code, printed = run_sweep(tmp_path, variants=["MADDPG"])
+    assert code == 0 and "1 runs: 0 finished before, 1 to run" in printed
+    assert rows.finished(str(today)) and rows.finished(str(yesterday))
+    assert_kept(before, tmp_path)
 
 
 def test_a_run_at_scale_is_compared_with_its_run_of_the_plan_and_its_3_uav_run(quick):
@@ -316,7 +344,7 @@ def test_a_run_at_scale_is_compared_with_its_run_of_the_plan_and_its_3_uav_run(q
     assert sweep.trained_apart(args, before, "MADDPG", 6, 1) == [
         f"buffer_size 1000 against {today['buffer_size']}", "no policy_delay against 2"]
     row = "GT on critic and actor"
-    three = rows.finished(str(out / "runs" / f"{rows.slug(row)}__n3__s1"))
+    three = rows.finished(str(folder(out, row)))
     stage = rows.training_args(row, tuple(rows.plan_flags(args, row, 6)))
     assert stage["policy_delay"] == 1 and stage["max_steps"] == 50
     stage |= {"init_from": os.path.join(three, "model.pt")}
@@ -342,19 +370,20 @@ def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
         assert benchmark.main(argv) == 0
     assert f"{sweep.RECORDS}, line {number}: not a record" in stderr.getvalue()
     assert "2 runs: 1 finished before, 1 to run" in stdout.getvalue()
-    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    assert rows.finished(str(folder(tmp_path, "MADDPG")))
     with open(tmp_path / "results" / sweep.RECORDS) as f:
         assert sorted(json.load(f)) == ["gt_on_critic_and_actor__n3__s1", "maddpg__n3__s1"]
 
 
 def test_a_failed_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
-    monkeypatch.setitem(rows.VARIANTS, "Broken", ("maddpg", ["--no-such-flag"]))
+    monkeypatch.setitem(rows.VARIANTS, "Broken", ("maddpg", ["--actor-lr", "1e30", "--critic-lr",
+                                                             "1e30"]))
     code, printed = run_sweep(tmp_path, variants=["Broken", "MADDPG"])
     assert code == 1
     assert "failed: Broken, N = 3, seed 1: exit code 2" in printed
-    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
-    log = (tmp_path / "runs" / "broken__n3__s1" / "log.txt").read_text()
-    assert "unrecognized arguments: --no-such-flag" in log
+    assert rows.finished(str(folder(tmp_path, "MADDPG")))
+    log = (folder(tmp_path, "Broken") / "log.txt").read_text()
+    assert "training diverged" in log
 
 
 def test_the_report_holds_both_tables_the_claims_and_the_curves(quick):
@@ -416,14 +445,14 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     text = path.read_text()
     assert code == 0 and "old numbers" not in text
     assert text.endswith("## Reading\n\nWritten by hand.\n")
-    assert "from 1 of 2 planned runs" in text and not (out / "runs" / "rmaddpg__n3__s1").exists()
+    assert "from 1 of 2 planned runs" in text and not (folder(out, "RMADDPG")).exists()
 
 
 def test_the_report_names_a_run_that_trained_with_other_args_than_its_rows_today(quick, tmp_path):
     """--report-only sets nothing aside, so a run of yesterday's defaults can be in the report:
     its header says which, and with which Args."""
     shutil.copytree(quick[0] / "runs", tmp_path / "runs")
-    args_json = next((tmp_path / "runs" / "maddpg__n3__s1").glob("*/args.json"))
+    args_json = next((folder(tmp_path, "MADDPG")).glob("*/args.json"))
     args_json.write_text(args_json.read_text().replace('"total_episodes": 64',
                                                        '"total_episodes": 65'))
     code, _ = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "RESULTS.md"))
@@ -474,7 +503,7 @@ def test_the_slurm_array_job_runs_a_task_each_and_the_report_collects_them(tmp_p
     assert code == 0 and "#SBATCH --array=0-0" in script and not (tmp_path / "runs").exists()
     env = {**os.environ, "SLURM_ARRAY_TASK_ID": "0", "SLURM_SUBMIT_DIR": str(ROOT)}
     assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 0
-    assert rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    assert rows.finished(str(folder(tmp_path, "MADDPG")))
     env["SLURM_ARRAY_TASK_ID"] = "1"  # no such run: one sentence and exit code 2
     assert subprocess.run(["bash", str(path)], env=env, capture_output=True).returncode == 2
     code, printed = run_sweep(tmp_path, "--report-only", variants=["MADDPG"])
@@ -592,7 +621,7 @@ def test_a_relative_output_dir_is_read_against_the_working_folder(tmp_path, monk
     and the table, and the table reads them."""
     monkeypatch.chdir(tmp_path)
     code, printed = run_sweep("relbench", variants=["MADDPG"])
-    assert code == 0 and rows.finished(str(tmp_path / "relbench" / "runs" / "maddpg__n3__s1"))
+    assert code == 0 and rows.finished(str(folder(tmp_path / "relbench", "MADDPG")))
     assert (tmp_path / "relbench" / "table.md").is_file()
     assert not (ROOT / "relbench").exists()
     line = next(line for line in printed.splitlines() if line.startswith("| MADDPG |"))
@@ -637,8 +666,8 @@ def test_a_record_of_the_wrong_shape_is_said_and_the_rest_are_kept(field, value,
                                                     str(tmp_path / "RESULTS.md")]),
                               [(row, 3, 1) for row in ROWS])
     assert f"the record of maddpg__n3__s1 {message}" in stderr.getvalue()
-    assert not rows.finished(str(tmp_path / "out" / "runs" / "maddpg__n3__s1"))
-    assert rows.finished(str(tmp_path / "out" / "runs" / "gt_on_critic_and_actor__n3__s1"))
+    assert not rows.finished(str(folder(tmp_path / "out", "MADDPG")))
+    assert rows.finished(str(folder(tmp_path / "out", "GT on critic and actor")))
     assert sorted(os.listdir(tmp_path)) == ["out", "results"]  # nothing written outside
 
 
@@ -649,7 +678,7 @@ def test_a_run_folder_that_cannot_be_read_counts_as_not_finished(damage, message
                                                                  capsys):
     out, _, _ = quick
     shutil.copytree(out / "runs", tmp_path / "runs")
-    run_dir = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    run_dir = rows.finished(str(folder(tmp_path, "MADDPG")))
     if damage == "progress.csv":
         os.remove(os.path.join(run_dir, "progress.csv"))
     else:
@@ -686,7 +715,7 @@ def test_a_run_folder_of_the_wrong_types_is_said_once_and_counts_as_not_finished
         path, value, message, quick, tmp_path, capsys):
     out, _, _ = quick
     shutil.copytree(out / "runs", tmp_path / "runs")
-    run_dir = rows.finished(str(tmp_path / "runs" / "maddpg__n3__s1"))
+    run_dir = rows.finished(str(folder(tmp_path, "MADDPG")))
     if path[0] == "progress":
         progress = tables.read_progress(run_dir)
         set_first(progress, path[1:], value)
@@ -760,3 +789,264 @@ def test_a_run_and_its_record_flatten_at_the_same_episode_and_plot_the_same():
     for drawn_here, drawn_elsewhere in zip(report.training_curve(rows_of_run),
                                            report.training_curve(recorded)):
         assert np.array_equal(drawn_here, drawn_elsewhere) and drawn_here.size == len(recorded)
+
+
+# ---------------------------------------------------------------------- the sweep never destroys
+def snapshot(root):
+    """Every file, folder and link under root: {path from root: the file's bytes, "folder", or
+    ("link", its target)}; a linked folder is not walked into."""
+    found = {}
+    for parent, folders, files in os.walk(root):
+        for name in folders + files:
+            path = os.path.join(parent, name)
+            key = os.path.relpath(path, root)
+            if os.path.islink(path):
+                found[key] = ("link", os.readlink(path))
+            elif name in folders:
+                found[key] = "folder"
+            else:
+                with open(path, "rb") as f:
+                    found[key] = f.read()
+    return found
+
+
+def assert_kept(before, root, written=()):
+    """Every file, folder and link of the snapshot `before` is under root as it was, but for the
+    paths that start with one of `written` (what the command was asked to write)."""
+    now = snapshot(root)
+    changed = [key for key, value in before.items()
+               if now.get(key) != value and not key.startswith(tuple(written))]
+    assert not changed, changed
+
+
+def a_dead_pid():
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True)
+    return gone.stdout.strip()
+
+
+def every_kind_of_run_folder(quick, tree):
+    """A tree of MADDPG's quick runs, seeds 1-6, with one of each kind of folder a sweep meets,
+    in tree / "out", the records beside tree / "RESULTS.md"; returns the seeds' folders."""
+    out, _, _ = quick
+    (tree / "results").mkdir(parents=True)
+    shutil.copy(out / "results" / sweep.RECORDS, tree / "results")
+    done = folder(out, "MADDPG")
+    seeds = {seed: folder(tree / "out", "MADDPG", seed=seed) for seed in range(1, 7)}
+    args = benchmark.parse_args(["--quick", "--output-dir", str(tree / "out"), "--results",
+                                 str(tree / "RESULTS.md")])
+    sweep.restore_records(args, [("MADDPG", 3, 1)])  # seed 1: restored, as on a fresh clone
+    interrupted = seeds[2] / "maddpg__2__1700000000"  # seed 2: a model.pt, no evaluation
+    shutil.copytree(rows.finished(str(done)), interrupted)
+    os.remove(interrupted / "eval.json")
+    shutil.copytree(done, tree / "elsewhere")  # seed 3: a link to a finished run
+    os.symlink(tree / "elsewhere", seeds[3])
+    for seed, pid in ((4, os.getpid()), (5, a_dead_pid())):  # a live and a dead marker
+        seeds[seed].mkdir()
+        (seeds[seed] / sweep.RUNNING).write_text(f"{platform.node()} {pid}\n")
+    shutil.copytree(done, seeds[6])  # seed 6: finished here
+    runs = tree / "out" / "runs"
+    shutil.copytree(done, runs / "maddpg__n3__s1")  # yesterday's layout, and yesterday's Args
+    shutil.copytree(done, runs / "maddpg__n3__s1__0badc0de")
+    (runs / "my-notes").mkdir()
+    (runs / "my-notes" / "notes.txt").write_text("a folder the user made\n")
+    os.symlink(tree / "nowhere", runs / "dangling")
+    (tree / "out" / "notes.txt").write_text("mine\n")
+    return seeds
+
+
+def test_every_mode_keeps_every_file_it_did_not_write(quick, tmp_path, monkeypatch):
+    """The sweep creates and never destroys: each mode, on a tree of every kind of run folder
+    (finished, restored, interrupted with its model.pt, linked, running in another sweep, left by
+    a killed one, of other Args, of the quick budget under the default one, the user's own),
+    leaves every file there as it was, but for the table and the results it is asked to write."""
+    tree = tmp_path / "tree"
+    seeds = every_kind_of_run_folder(quick, tree)
+    plan = ["--variants", "MADDPG", "--seeds", *map(str, seeds), "--output-dir",
+            str(tree / "out")]
+    results = ["--results", str(tree / "RESULTS.md")]
+    written = ("RESULTS.md", "results", os.path.join("out", "table.md"),
+               os.path.join("out", "curves_"))
+    monkeypatch.chdir(tree)  # the probes take no folder: whatever they wrote would be here
+    for mode in (["--quick", "--print-commands", *plan, *results], ["--print-commands", *plan],
+                 ["--quick", "--print-sbatch", *plan, *results], ["--print-sbatch", *plan],
+                 ["--quick", "--report-only", *plan, *results], ["--report-only", *plan, *results],
+                 ["--memory-probe"], ["--quick", "--workers", "2", *plan, *results]):
+        before = snapshot(tree)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            assert benchmark.main(mode) == 0, mode
+        assert_kept(before, tree, written)
+    # the sweep ran the interrupted run and the one a killed sweep left, beside their old files
+    assert rows.finished(str(seeds[2])) and rows.finished(str(seeds[5]))
+    assert not rows.finished(str(seeds[4]))  # left to the live sweep
+
+
+def test_an_interrupted_run_beside_its_record_is_kept_and_printed(quick, tmp_path):
+    """A graph row's 3-UAV run stopped with its model.pt, beside a record of that run: printing
+    the commands of the row on 3 and 6 UAVs deletes nothing (the record is not restored over the
+    folder that exists) and prints the 3-UAV run; the same through a link to that folder."""
+    out, _, _ = quick
+    row = "GT on critic and actor"
+    for name, linked in (("plain", False), ("linked", True)):
+        tree = tmp_path / name
+        (tree / "results").mkdir(parents=True)
+        shutil.copy(out / "results" / sweep.RECORDS, tree / "results")
+        interrupted = tree / "copy" / f"{rows.slug(row)}__1__1700000000"
+        shutil.copytree(rows.finished(str(folder(out, row))), interrupted)
+        os.remove(interrupted / "eval.json")
+        three = folder(tree / "out", row)
+        three.parent.mkdir(parents=True)
+        if linked:
+            os.symlink(tree / "copy", three)
+        else:
+            shutil.copytree(tree / "copy", three)
+        before = snapshot(tree)
+        stdout, stderr = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            argv = ["--quick", "--variants", row, "--seeds", "1", "--num-agents", "3", "6",
+                    "--output-dir", str(tree / "out"), "--results", str(tree / "RESULTS.md"),
+                    "--print-commands"]
+            assert benchmark.main(argv) == 0
+        assert_kept(before, tree, ["results"])
+        printed = [shlex.split(line) for line in stdout.getvalue().splitlines()]
+        assert [value_of(argv, "--num-agents") for argv in printed] == ["3"]
+        assert "1 runs start from 3-UAV runs that have not finished" in stderr.getvalue()
+
+
+def test_report_only_never_writes_into_a_run_folder(quick, tmp_path):
+    """A run folder whose eval.json was cut short, beside a record of that run: --report-only
+    says the run is not finished and leaves its folder as it is (the record is restored only where
+    no folder is)."""
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    (tmp_path / "results").mkdir()
+    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    evaluation = os.path.join(rows.finished(str(folder(tmp_path, "MADDPG"))), "eval.json")
+    with open(evaluation, "r+") as f:
+        f.truncate(100)
+    before = snapshot(tmp_path)
+    code, printed = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "R.md"),
+                              variants=["MADDPG"])
+    assert code == 0 and "| MADDPG | - |" in printed
+    assert_kept(before, tmp_path, ["R.md", "results", "table.md", "curves_"])
+    assert not rows.finished(str(folder(tmp_path, "MADDPG")))
+
+
+def test_printing_the_default_budgets_commands_leaves_the_quick_runs_and_the_live_ones(quick,
+                                                                                      tmp_path):
+    """Without --quick, a finished quick run is another run (its folder's name says so): it stays,
+    and the default run's command is printed. A run alive in another sweep is not printed."""
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    live = folder(tmp_path, "RMADDPG", budget=())
+    live.mkdir()
+    (live / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    before = snapshot(tmp_path)
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        argv = ["--seeds", "1", "--output-dir", str(tmp_path), "--variants", "MADDPG", "RMADDPG"]
+        assert benchmark.main([*argv, "--print-commands"]) == 0
+    assert_kept(before, tmp_path)
+    printed = [shlex.split(line) for line in stdout.getvalue().splitlines()]
+    assert [argv[1] for argv in printed] == ["maddpg.py"] and "--quick" not in printed[0]
+    assert "1 runs running in another sweep: not printed" in stderr.getvalue()
+
+
+def test_report_only_without_quick_does_not_report_a_quick_run(quick):
+    """The default rows' table reads the default budget's runs only: a quick run is no row's."""
+    out, _, _ = quick
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(io.StringIO()):
+        argv = ["--seeds", "1", "--output-dir", str(out), "--variants", *ROWS, "--report-only"]
+        assert benchmark.main(argv) == 0
+    assert "| MADDPG | - |" in stdout.getvalue()
+
+
+@pytest.mark.parametrize("who, stop", [("group", signal.SIGINT), ("sweep", signal.SIGTERM)])
+def test_a_signal_stops_the_sweep_in_one_sentence_and_starts_no_other_run(who, stop, tmp_path):
+    """Ctrl-C (to the whole process group, as a terminal sends it) or SIGTERM to the sweep alone,
+    while its first run trains: that run stops (the sweep passes the signal on), no other run
+    starts, and the sweep ends in one sentence with exit status 130."""
+    out = tmp_path / "c"
+    process = subprocess.Popen(
+        [sys.executable, "benchmark.py", "--variants", "MADDPG", "RMADDPG", "Graph", "--seeds",
+         "1", "--quick", "--workers", "1", "--output-dir", str(out)], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    for _ in range(600):  # until the first run's marker names its process
+        markers = list((out / "runs").glob(f"maddpg__*/{sweep.RUNNING}"))
+        if markers and markers[0].read_text().strip():
+            break
+        time.sleep(0.1)
+    (os.killpg if who == "group" else os.kill)(process.pid, stop)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130 and "Traceback" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1].startswith(
+        f"benchmark.py: stopped by {stop.name}: the runs under way")
+    assert [p.name.split("__")[0] for p in (out / "runs").iterdir()] == ["maddpg"]
+    assert not list((out / "runs").glob(f"*/{sweep.RUNNING}"))  # its own marker is gone
+
+
+@pytest.mark.parametrize("damage, message", [
+    (None, "no args.json"), ('{"seed": 1, "total_ep', "cannot read its files (JSONDecodeError)"),
+    ("[1, 2]", "its args.json holds a JSON list, not a run's Args")])
+@pytest.mark.parametrize("mode", [[], ["--print-commands"], ["--report-only"]])
+def test_a_run_folder_with_a_bad_args_json_counts_as_not_finished(damage, message, mode, quick,
+                                                                  tmp_path, capsys):
+    """Missing, cut short or not an object: one line, and the run counts as not finished, in
+    every mode that reads run folders."""
+    out, _, _ = quick
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    run_dir = rows.finished(str(folder(tmp_path, "MADDPG")))
+    os.remove(os.path.join(run_dir, "args.json"))
+    if damage:
+        with open(os.path.join(run_dir, "args.json"), "w") as f:
+            f.write(damage)
+    mode = mode or ["--workers", "2"]  # the sweep runs it again, beside the damaged one
+    argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", "MADDPG"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.main([*argv, *mode]) == 0
+    err = capsys.readouterr().err
+    assert f"{run_dir}: {message}: it counts as not finished" in err and "Traceback" not in err
+    assert err.count(run_dir) == 1
+
+
+def test_a_marker_of_another_shape_counts_as_unreadable(tmp_path):
+    """A 20-digit PID, or a folder where a marker would be: no run is alive there."""
+    (tmp_path / sweep.RUNNING).write_text(f"{platform.node()} {'9' * 20}\n")
+    (tmp_path / "running-2.pid").mkdir()
+    assert not sweep.running_elsewhere(str(tmp_path))
+
+
+def test_a_folder_named_like_the_marker_does_not_stop_the_run(tmp_path):
+    """The run's own marker goes beside it (running-2.pid), and is gone when the run is."""
+    run = folder(tmp_path, "MADDPG")
+    (run / sweep.RUNNING).mkdir(parents=True)
+    code, printed = run_sweep(tmp_path, variants=["MADDPG"])
+    assert code == 0 and rows.finished(str(run))
+    assert sorted(p.name for p in run.iterdir() if not p.name.startswith("maddpg__")) == [
+        "log.txt", sweep.RUNNING]
+
+
+def test_a_record_finished_at_no_time_is_said_and_not_restored(quick, tmp_path, capsys):
+    """A finished_at past what a file's time can hold: one line, no folder, partial or whole."""
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    with open(out / "results" / sweep.RECORDS) as f:
+        records = json.load(f)
+    records["maddpg__n3__s1"]["finished_at"] = 1e300
+    (tmp_path / "results" / sweep.RECORDS).write_text(json.dumps(records))
+    args = benchmark.parse_args(["--quick", "--output-dir", str(tmp_path / "out"), "--results",
+                                 str(tmp_path / "RESULTS.md")])
+    sweep.restore_records(args, [("MADDPG", 3, 1)])
+    assert "has a finished_at that is not a time from 1970 to 2100" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "runs").exists() or not list((tmp_path / "out" / "runs")
+                                                                 .iterdir())
+
+
+def test_the_slurm_jobs_collect_line_reports_whatever_the_print_flag_was_typed_as(tmp_path):
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(io.StringIO()):
+        argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", "MADDPG"]
+        assert benchmark.main([*argv, "--print-sb"]) == 0
+    collect = next(line for line in stdout.getvalue().splitlines() if "--report-only" in line)
+    assert "--print-s" not in collect and collect.endswith("--report-only")

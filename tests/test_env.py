@@ -494,7 +494,9 @@ def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, mo
     (["--episodes", "0"], "--episodes must be in [1, 4096], got 0"),
     (["--episodes", "2", "--picture", "{tmp}/a-file/demo.png"], "cannot write the picture"),
     (["--episodes", "2", "--picture", "{tmp}"], "--picture {tmp} is a folder: give the picture's "
-     "file name, e.g. {tmp}/env_demo.png")])
+     "file name, e.g. {tmp}/env_demo.png"),
+    (["--episodes", "2", "--picture", "{tmp}/demo.xyz"], "--picture {tmp}/demo.xyz: 'xyz' is not "
+     "a picture format matplotlib writes (one of ")])
 def test_the_demo_refuses_bad_input_in_one_sentence(flags, message, tmp_path, capsys, monkeypatch):
     (tmp_path / "a-file").write_text("not a folder")
     argv = ["env_wargame.py", *[f.replace("{tmp}", str(tmp_path)) for f in flags]]

@@ -5,6 +5,7 @@ import ast
 import contextlib
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -233,6 +234,7 @@ BAD_INPUT = [  # (flags, with {tmp} and {given} filled in, what the sentence say
     ("--seed -1", "--seed must be an integer in [0, 2**32), got -1"),
     ("--seed 18446744073709551616", "--seed must be an integer in [0, 2**32)"),
     ("--actor-lr inf", "--actor-lr must be a finite non-negative number, got inf"),
+    ("--max-grad-norm 0", "--max-grad-norm must be a finite positive number, got 0.0"),
     ("--critic-lr nan", "--critic-lr must be a finite non-negative number, got nan"),
     ("--exp-name ../../x", "--exp-name must be a plain folder name"),
     ("--exp-name a/b", "--exp-name must be a plain folder name"),
@@ -784,3 +786,153 @@ def test_the_soft_update_moves_every_target_by_tau_in_delayed_rounds_only(algori
                 assert torch.equal(new, expected), (r, net)
         moved = any(not torch.equal(a, b) for a, b in zip(before["actor"], after["actor"]))
         assert moved == (r % delay == 0), r
+
+
+def tampered(trained_run, tmp_path, change):
+    """maddpg's trained model.pt with change(state) applied, saved as tmp_path / t.pt."""
+    state = torch.load(os.path.join(trained_run("maddpg"), "model.pt"), weights_only=True)
+    change(state)
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(20_000)  # a nest as deep as torch.save can write
+    try:
+        torch.save(state, tmp_path / "t.pt")
+    finally:
+        sys.setrecursionlimit(limit)
+    return str(tmp_path / "t.pt")
+
+
+def critic_adam(state):
+    return state["critic_optimizer"]["param_groups"][0]
+
+
+ADAM_SETTINGS = {"eps": "x", "betas": (5.0,), "weight_decay": "x", "capturable": True,
+                 "maximize": True}
+"""settings of a checkpoint's Adam that once ended a resumed run in a traceback at its first round
+or trained it the wrong way (maximize: to a critic loss of 126,057), and one that scales by -1e6"""
+
+
+@pytest.mark.parametrize("setting, value", [*ADAM_SETTINGS.items(), ("weight_decay", -1e6)])
+def test_a_checkpoints_adam_settings_are_not_taken_only_its_moments(setting, value, trained_run,
+                                                                    tmp_path):
+    """--init-from takes Adam's moments and step count from a checkpoint, and the script's own
+    settings, as it takes its own lr: the run trains as one from a clean checkpoint does."""
+    def change(state):
+        critic_adam(state)[setting] = value
+
+    flags = [*TINY, "--total-episodes", "64", "--policy-delay", "1"]
+    runs = {}
+    for name, change_of_run in [("clean", lambda state: None), ("tampered", change)]:
+        (tmp_path / name).mkdir()
+        checkpoint = tampered(trained_run, tmp_path / name, change_of_run)
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert run_in_process("maddpg", *flags, "--init-from", checkpoint, "--output-dir",
+                                  str(tmp_path / name / "out")) == 0
+        runs[name] = torch.load(os.path.join(only_run_dir(tmp_path / name / "out"), "model.pt"),
+                                weights_only=True)
+    assert critic_adam(runs["tampered"]) == critic_adam(runs["clean"])
+    assert all(torch.equal(tampered_weight, clean_weight) for tampered_weight, clean_weight in
+               zip(runs["tampered"]["critic"].values(), runs["clean"]["critic"].values()))
+
+
+def first_moments(state):
+    return next(iter(state["critic_optimizer"]["state"].values()))
+
+
+@pytest.mark.parametrize("case, change, message", [
+    ("a negative step", lambda s: first_moments(s).update(step=torch.tensor(-3.0)),
+     "the critic_optimizer in {path} does not fit"),
+    ("a step of 2.5", lambda s: first_moments(s).update(step=torch.tensor(2.5)),
+     "the critic_optimizer in {path} does not fit"),
+    ("sparse weights", lambda s: s["actor"].update({k: v.to_sparse() for k, v in
+                                                    s["actor"].items()}),
+     "{path} holds sparse or meta tensors in its actor"),
+    ("meta weights", lambda s: s["actor"].update({k: torch.empty_like(v, device="meta")
+                                                  for k, v in s["actor"].items()}),
+     "{path} holds sparse or meta tensors in its actor"),
+    ("complex weights", lambda s: s["actor"].update({k: v.to(torch.complex64) for k, v in
+                                                     s["actor"].items()}),
+     "{path} holds complex values in its actor"),
+    ("a nest 5,000 deep", lambda s: s["actor"].update(deep=functools.reduce(
+        lambda nest, _: [nest], range(5000), [])), "{path}"),
+])
+@pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
+def test_a_checkpoint_of_other_tensors_or_counts_is_refused_in_one_sentence(
+        case, change, message, load, trained_run, tmp_path, capsys):
+    path = tampered(trained_run, tmp_path, change)
+    capsys.readouterr()
+    assert run_in_process("maddpg", *load, path, "--output-dir", str(tmp_path / "out")) == 2
+    err = capsys.readouterr().err
+    assert message.format(path=path) in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_init_from_a_link_to_a_model_reads_the_rows_beside_the_model(trained_run, tmp_path):
+    """The resumed run's progress.csv starts with the rows of the run the link points to."""
+    origin = trained_run("maddpg")
+    os.symlink(os.path.join(origin, "model.pt"), tmp_path / "link.pt")
+    flags = [*TINY, "--total-episodes", "48", "--init-from", str(tmp_path / "link.pt"),
+             "--output-dir", str(tmp_path / "out")]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert run_in_process("maddpg", *flags) == 0
+    rows = read_progress(only_run_dir(tmp_path / "out"))
+    before = read_progress(origin)
+    assert rows[:len(before)] == before and int(rows[-1]["episode"]) == 48
+
+
+def with_file_size_limit(limit):
+    """A subprocess's preexec_fn: files it writes may not grow past `limit` bytes (ulimit -f)."""
+    import resource
+
+    return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+@pytest.mark.parametrize("limit, unwritten, left", [
+    (1, "cannot hold a run folder: File too large", False),  # not even args.json
+    (30_000, "cannot write model.pt and learning_curve.png in", True)])  # progress.csv only
+def test_a_full_disk_is_said_in_one_sentence(limit, unwritten, left, tmp_path):
+    """What could not be written, in one sentence; a run refused before it began leaves no folder
+    behind, one refused at the save keeps its progress.csv."""
+    done = run_subprocess("maddpg", *TINY, "--output-dir", str(tmp_path / "out" / "runs"),
+                          preexec_fn=with_file_size_limit(limit))
+    said = done.stderr.strip().splitlines()[-1]  # after the progress bar's lines
+    assert done.returncode == 2 and unwritten in said and "Traceback" not in done.stderr, said
+    if left:
+        assert os.path.getsize(os.path.join(only_run_dir(tmp_path / "out" / "runs"),
+                                            "progress.csv")) > 0
+    else:
+        assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_while_a_checkpoint_is_read_ends_in_one_line(trained_run, tmp_path):
+    """Before a run notes its signals (here inside torch.load), Ctrl-C ends it in one line with
+    exit status 130, not a KeyboardInterrupt traceback, and nothing is written."""
+    code = ("import runpy, sys, torch\n"
+            "def load(*args, **kwargs):\n    raise KeyboardInterrupt\n"
+            "torch.load = load\n"
+            f"sys.argv = ['maddpg.py', '--eval-only', '--checkpoint', "
+            f"{os.path.join(trained_run('maddpg'), 'model.pt')!r}, '--output-dir', "
+            f"{str(tmp_path / 'out')!r}]\n"
+            "runpy.run_path('maddpg.py', run_name='__main__')\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 130 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip() == "maddpg.py: stopped by Ctrl-C"
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_stop_is_honoured_between_the_update_rounds_of_a_step(algorithm, tmp_path,
+                                                                monkeypatch):
+    """With many rounds per env step (--update-every 1: 16 a step here), a signal noted in the
+    first round stops the step's rounds after it: the saved model counts one round."""
+    init = training_run.TrainingRun.__init__
+
+    def init_and_signal(self, args, variant, modules, policy_factory):
+        init(self, args, variant, modules, policy_factory)
+        modules["critic_optimizer"].register_step_post_hook(
+            lambda *_: self.stop_signals.append(signal.SIGINT))
+
+    monkeypatch.setattr(training_run.TrainingRun, "__init__", init_and_signal)
+    flags = [*TINY, "--update-every", "1", "--output-dir", str(tmp_path)]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert run_in_process(algorithm, *flags) == 130
+    saved = torch.load(os.path.join(only_run_dir(tmp_path), "model.pt"), weights_only=True)
+    assert saved["trained_for"][2] == 1
