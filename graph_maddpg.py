@@ -78,7 +78,7 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01, with which a seed fell below random on 3 UAVs)"""
+    """critic learning rate (the paper: 0.01, which fell below random or oscillated here)"""
     hidden_dim: int = 16
     """channels of the two graph-filter layers of actor and critic (16: the paper's Graph row)"""
     graph_taps: int = 3
@@ -106,8 +106,11 @@ class Args:
 # ALGO LOGIC: networks
 class GraphFilter(nn.Module):
     """The paper's graph convolution y = sum_k h_k S^k x (after Gama et al.), a weight matrix H_k
-    per tap: Y = sum_{k<K} S^k X H_k, X [..., N, in] a row per UAV, S [..., N, N] the comm graph
-    (degree-normalised) -> [..., N, out], one set of weights for every UAV."""
+    per tap: Y = sum_{k<K} S^k X H_k + b_0, X [..., N, in] a row per UAV, S [..., N, N] the comm
+    graph -> [..., N, out], one set of weights for every UAV. Apart from the paper: S is not its
+    Laplacian but the adjacency divided by each row's degree (a neighbour average, as Gama et al.'s
+    local normalisation), the comm graph links each UAV to the 2 nearest it hears, not every UAV
+    within epsilon (so S need not be symmetric), and tap 0 has a bias (docs/variants.md)."""
 
     def __init__(self, in_dim, out_dim, taps):
         super().__init__()
@@ -270,12 +273,16 @@ if __name__ == "__main__":
             obs, info = next_obs, next_info
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
-            # The equations, for each UAV i, x = (o_1..o_N) the critics' view, S the comm graph:
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view: critic_obs, each o_j
+            # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i; S the comm
+            # graph stored with o, S' with o':
             #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'(o'_j, S')}            Eq. (7)
             #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
             #   D = grad_{theta_i} mu(a_i | o_i, S) * grad_{a_i} Q_i(x, a_1..a_N)            Eq. (8)
             #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu(o_i, S)}]                Eq. (9)
-            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            #     - actor_reg * grad_{theta_i} E[u_i^2] (MADDPG's code); the gradient clipped
+            #   every policy_delay-th round, after the actor step, for every target network:
+            #   theta' <- tau * theta + (1 - tau) * theta'                               Algorithm 1
             # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
             # One network serves every i (theta_i = theta), so the losses average over the UAVs
             if buffer_filled >= args.learning_starts:

@@ -272,12 +272,15 @@ if __name__ == "__main__":
             obs, info = next_obs, next_info
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
-            # The equations, for each UAV i, x = (o_1..o_N) the critics' view (Lowe et al.'s form):
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view: critic_obs, each o_j
+            # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i:
             #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'_j(o'_j)}              Eq. (7)
             #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
             #   D = grad_{theta_i} mu_i(a_i | o_i) * grad_{a_i} Q_i(x, a_1..a_N)             Eq. (8)
             #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu_i(o_i)}]                 Eq. (9)
-            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
+            #     - actor_reg * grad_{theta_i} E[u_i^2] (MADDPG's code); each i's gradient clipped
+            #   every policy_delay-th round, after the actor step, for every target network:
+            #   theta' <- tau * theta + (1 - tau) * theta'                               Algorithm 1
             # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E

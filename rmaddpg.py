@@ -124,7 +124,8 @@ class AgentLinear(nn.Module):
 
 class AgentGRUCell(nn.Module):
     """Eq. (5), p_{t+1} = RNN(h_t, p_t), as N independent GRU cells (nn.GRUCell's equations) of
-    the features x = h_t [batch, N, in] and the state h = p_t [batch, N, H] (torch's names):
+    the paper's features h_t [batch, N, in] and state p_t [batch, N, H], in torch's letters x and
+    h (so that h' = p_{t+1}):
       r = sigmoid(W_r x + U_r h),  z = sigmoid(W_z x + U_z h),  n = tanh(W_n x + r * (U_n h)),
       h' = (1 - z) * n + z * h,  each product with its bias.
     Its state is stored with each transition and replayed from there (R2D2's "stored state")."""
@@ -303,13 +304,16 @@ if __name__ == "__main__":
             obs, info, h = next_obs, next_info, next_h
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
-            # The equations, for each UAV i, x = (o_1..o_N) the critics' view, p_i its GRU state:
+            # The equations, for each UAV i, x = (o_1..o_N) the critics' view: critic_obs, each o_j
+            # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i; p_i and p'_i
+            # the actor's GRU states stored with the transition, in and out (Algorithm 1's h, h'):
             #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'_j(o'_j, p'_j)}        Eq. (7)
             #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
             #   D = grad_{theta_i} mu_i(a_i | o_i, p_i) * grad_{a_i} Q_i(x, a_1..a_N)        Eq. (8)
             #   grad_{theta_i} J(mu_i) = E_{x, a ~ D}[D |_{a_i = mu_i(o_i, p_i)}]            Eq. (9)
-            #   theta' <- tau * theta + (1 - tau) * theta', for every target network     Algorithm 1
-            # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
+            #     - actor_reg * grad_{theta_i} E[u_i^2] (MADDPG's code); each i's gradient clipped
+            #   every policy_delay-th round, after the actor step, for every target network:
+            #   theta' <- tau * theta + (1 - tau) * theta'                               Algorithm 1
             # The paper's Q_i also reads p_i; x hides nothing here, so the critic needs no memory
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
@@ -317,8 +321,7 @@ if __name__ == "__main__":
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # the actors step once from the states stored with the transition (R2D2's stored
-                # state, as old as the transition)
+                # the actors step once from the states stored with the transition (R2D2's)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_actions, _, _ = target_actor(batch["next_obs"],
                                                       batch["next_actor_h"])  # a'_j, all j
