@@ -1,9 +1,10 @@
 """Graph transformer MADDPG with RNN on the UAV/radar world: Wei et al. (2023), Table 1's last rows.
 
 Graph MADDPG whose actor and critic are graph transformers (multi-head attention with edge features,
-Eq. 1-3, after Shi et al. 2020), the actor with rmaddpg.py's GRU state p_i (Eq. 5); one set of
-weights for all UAVs. The actor ascends every Q_i in one critic call (FACMAC's centralised
-gradient); the paper's Eq. (8), a call per UAV, is --no-centralised-gradient (docs/variants.md).
+Eq. 1-3, after Shi et al. 2020) and a GRU state p_i (Eq. 5); one set of weights for all UAVs.
+By default the actor ascends every Q_i with every UAV's action from the current actor, in one
+critic call (FACMAC's centralised gradient); the paper's Eq. (8), a call per UAV with only a_i
+new, is --no-centralised-gradient: as good over seeds 1-3, each round slower (docs/variants.md).
 """
 
 import copy
@@ -71,7 +72,7 @@ class Args:
     total_episodes: int = 40_000
     """training episodes of all env copies (the paper: 25,000): past the flattening, for scale"""
     buffer_size: int = 100_000
-    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, so 1e5"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, four per UAV"""
     batch_size: int = 256
     """transitions per gradient step (the paper: 1024, a round several times as long)"""
     gamma: float = 0.95
@@ -81,7 +82,7 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01, which fell below random or oscillated here)"""
+    """critic learning rate (the paper: 0.01; 1e-3 learned cleanly where 0.01 oscillated)"""
     hidden_dim: int = 64
     """channels of graph layers and GRU states (the paper: 16, at which UAVs circled targets)"""
     graph_taps: int = 3
@@ -93,7 +94,7 @@ class Args:
     critic_transformer: bool = True
     """attention in the critic (--no-critic-transformer: graph filters, Table 1's "GT on actor")"""
     rnn: bool = True
-    """carry the actor's GRU states p_i through the episode (--no-rnn: zero them every step)"""
+    """carry the GRU states p_i through the episode (--no-rnn: zero them every step)"""
     centralised_gradient: bool = True
     """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)) in one critic call (FACMAC), not Eq. (8)'s N"""
     max_grad_norm: float = 0.5
@@ -178,6 +179,16 @@ class GraphAttention(nn.Module):
         return self.W_o(mixed.flatten(-2)) + self.W_r(nodes)  # Eq. (3), heads concatenated, + skip
 
 
+class NodeGRU(nn.GRUCell):
+    """Eq. (5), p_{t+1} = RNN(h_t, p_t), as one GRU cell shared by all UAVs (nn.GRUCell's gates,
+    rmaddpg.py writes them out): the paper's features h_t (torch's input x) and state p_t (torch's
+    hidden state h), [..., N, hidden] each -> p_{t+1} [..., N, hidden]. Its state is stored with
+    each transition and replayed from there (R2D2's "stored state")."""
+
+    def forward(self, x, h):
+        return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
+
+
 def graph_layer(attention, n_in, n_out, taps, heads):
     return GraphAttention(n_in, n_out, heads) if attention else GraphFilter(n_in, n_out, taps)
 
@@ -199,42 +210,45 @@ def normalized_adjacency(adj, device):
 
 
 class Actor(nn.Module):
-    """a_i, p_i' = mu(o_i, p_i, S): UAV i hears the UAVs 2 hops away (2(K-1) with graph filters)."""
+    """a_i, p_i' = mu(o_i, p_i, S): two graph layers, so UAV i hears the UAVs up to 2 hops away on
+    the comm graph with attention (one hop a layer), 2(K-1) with graph filters of K taps."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
                  carry_state=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
-        # Eq. (5), p_{t+1} = RNN(h_t, p_t): one GRU for all UAVs (rmaddpg.py writes its gates out)
-        self.gru, self.carry_state = nn.GRUCell(hidden_dim, hidden_dim), carry_state  # False: 0
+        self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, act_dim)
 
     def forward(self, obs, comm_graph, h):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
         hidden = torch.relu(self.embed(obs, comm_graph))
         features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
-        # Eq. (5) after the graph layers, not before as in the paper: p_i keeps what UAV i heard
-        h = h if self.carry_state else torch.zeros_like(h)  # R2D2's stored state, or none
-        features = self.gru(features.flatten(0, -2), h.flatten(0, -2)).view_as(h)
+        # Eq. (5) after the graph layers, not before them as in the paper: the state carries what
+        # the UAV heard, not only what it saw
+        features = self.gru(features, h if self.carry_state else torch.zeros_like(h))
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
+    """Q_i(o_1..o_N, p_i, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
 
-    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True):
+    def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
+                 carry_state=True):
         super().__init__()
         self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
+        self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, 1)
 
-    def forward(self, obs, actions, positions):
-        """Q_i(x, a_1..a_N) of every i [batch, N]; positions [batch, N, 3]: the edges' features."""
-        return self.head(self.graph_features(obs, actions, positions)).squeeze(-1)
+    def forward(self, obs, actions, positions, h):
+        """Q_i(x, p_i, a_1..a_N) of every i [batch, N] and the next states h' [batch, N, hidden].
+        positions [batch, N, 3] give the edge features of the complete graph the critic builds."""
+        return self.q_and_state(self.graph_features(obs, actions, positions), h)
 
-    def q_own_action(self, obs, stored_actions, new_actions, positions):
+    def q_own_action(self, obs, stored_actions, new_actions, positions, h):
         """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
         stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
         (a test holds the two equal, values and gradients), each row a graph read at node i."""
@@ -245,7 +259,8 @@ class Critic(nn.Module):
         obs_rows, positions_rows = (t.unsqueeze(1).expand(-1, n, -1, -1)  # [batch, row, N, .]
                                     for t in (obs, positions))
         features = self.graph_features(obs_rows, joint, positions_rows)  # [batch, row, N, hidden]
-        return self.head(features).squeeze(-1).diagonal(dim1=1, dim2=2)  # Q_i at node i of row i
+        own_features = features.diagonal(dim1=1, dim2=2).transpose(1, 2)  # node i of row i
+        return self.q_and_state(own_features, h)  # the GRU and head run only where Q_i is read
 
     def graph_features(self, obs, actions, positions):
         """The graph layers over the complete graph of nodes [o_i, a_i]: [..., N, hidden]."""
@@ -254,6 +269,12 @@ class Critic(nn.Module):
         graph = make_graph(complete.expand(*obs.shape[:-1], n), positions, obs.device)
         nodes = torch.cat([obs, actions], dim=-1)
         return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
+
+    def q_and_state(self, features, h):
+        state = self.gru(features, h if self.carry_state else torch.zeros_like(h))  # Eq. (5)
+        # Eq. (5) for the critic's own state; its head reads f + p' (not the paper's): where the
+        # state saturates, the head still reads the features
+        return self.head(features + state).squeeze(-1), state
 
 
 def make_policy(actor, device):
@@ -285,7 +306,7 @@ if __name__ == "__main__":
     # ALGO LOGIC: networks, their targets and optimizers
     sizes = (obs_dim, act_dim, args.hidden_dim, args.graph_taps, args.heads)
     actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn).to(device)
-    critic = Critic(*sizes, transformer=args.critic_transformer).to(device)
+    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
@@ -308,8 +329,13 @@ if __name__ == "__main__":
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
                   "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
-                  **{key: ((N, args.hidden_dim), np.float32)  # the actor's GRU state: in and out
-                     for key in ("actor_h", "next_actor_h")}}
+                  # the step before, for the actor's second step: kept here, as the ring's oldest
+                  # rows have lost theirs (E rows up, already overwritten)
+                  "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
+                  "prev_adj": ((N, N), bool), "prev_pos": ((N, 3), np.float32),
+                  **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in and out
+                     for key in ("actor_h", "critic_h", "next_actor_h", "next_critic_h",
+                                 "prev_actor_h")}}
 
     # TRY NOT TO MODIFY: the buffer, an array per field written as a ring, if it fits in memory
     buffer = run.replay_buffer(transition)
@@ -328,15 +354,26 @@ if __name__ == "__main__":
         # ALGO LOGIC: this episode's exploration noise, decaying linearly
         noise_std = args.noise_end + (args.noise_start - args.noise_end) * max(
             0.0, 1.0 - episodes_done / (args.noise_decay_fraction * args.total_episodes))
-        h = torch.zeros(E, N, args.hidden_dim, device=device)  # p_i, zero at the episode's start
+        h = {net: torch.zeros(E, N, args.hidden_dim, device=device) for net in ("actor", "critic")}
+        prev = {"obs": np.zeros_like(obs), "adj": np.zeros_like(info["adj"]),  # before the first
+                "pos": np.zeros_like(info["pos"])}  # step: nothing
+        prev_actor_h = h["actor"]
         for step in range(args.max_steps):
             # ALGO LOGIC: act, with Gaussian exploration noise
             with torch.no_grad():
                 obs_t = torch.as_tensor(obs, device=device)
                 comm_graph = make_graph(info["adj"], info["pos"], device)
-                actions, _, next_h = actor(obs_t, comm_graph, h)  # [E, N, act_dim], [E, N, hidden]
+                actions, _, actor_h = actor(obs_t, comm_graph, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
+            # the critic carries a state p_i of its own, so it steps here on what the actor saw and
+            # did: the update starts from these stored states, the targets from the next ones (R2D2)
+            with torch.no_grad():
+                actions_t = torch.as_tensor(actions, device=device)
+                pos_t = torch.as_tensor(info["pos"], device=device)
+                critic_obs_t = torch.as_tensor(info["critic_obs"], device=device)
+                _, critic_h = critic(critic_obs_t, actions_t, pos_t, h["critic"])
+            h_next = {"actor": actor_h, "critic": critic_h}
 
             # TRY NOT TO MODIFY: step the world and count the episode
             if run.should_stop(actions):  # Ctrl-C, SIGTERM or a non-finite action: stop here
@@ -352,43 +389,54 @@ if __name__ == "__main__":
                                "critic_obs": info["critic_obs"],
                                "next_critic_obs": next_info["critic_obs"],
                                "adj": info["adj"], "next_adj": next_info["adj"],
-                               "pos": info["pos"], "next_pos": next_info["pos"]}.items():
+                               "pos": info["pos"], "next_pos": next_info["pos"],
+                               **{"prev_" + key: value for key, value in prev.items()},
+                               "first_step": float(step == 0)}.items():
                 buffer[key][slots] = value
-            buffer["actor_h"][slots], buffer["next_actor_h"][slots] = h.cpu(), next_h.cpu()
+            for key, state in {"actor_h": h["actor"], "critic_h": h["critic"],  # the states in
+                               "next_actor_h": actor_h, "next_critic_h": critic_h,  # and out
+                               "prev_actor_h": prev_actor_h}.items():
+                buffer[key][slots] = state.cpu().numpy()
             buffer_pos = (buffer_pos + E) % args.buffer_size
             buffer_filled = min(buffer_filled + E, args.buffer_size)
-            obs, info, h = next_obs, next_info, next_h
+            prev, prev_actor_h = {"obs": obs, "adj": info["adj"], "pos": info["pos"]}, h["actor"]
+            obs, info = next_obs, next_info
+            h = h_next
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
             # The equations, for each UAV i, x = (o_1..o_N) the critics' view: critic_obs, each o_j
             # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i; p_i and p'_i
-            # the actor's GRU states stored with the transition, in and out (Algorithm 1's h, h'):
-            #   y_i = r_i + gamma * Q'_i(x', a'_1..a'_N) |_{a'_j = mu'(o'_j, p'_j)}          Eq. (7)
-            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, a_1..a_N) - y_i)^2]                     Eq. (6)
-            #   grad_theta J = E_x[grad_theta mean_i Q_i(x, a_1..a_N) |_{a_j = mu(o_j, p_j), all j}]
+            # GRU states stored with the transition, in and out (Algorithm 1's h, h'): in mu the
+            # actor's, in Q the critic's own, stepped beside the actor while acting:
+            #   y_i = r_i + gamma * Q'_i(x', p'_i, a'_1..a'_N) |_{a'_j = mu'(o'_j, p'_j)}    Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, p_i, a_1..a_N) - y_i)^2]                Eq. (6)
+            #   grad_theta J = E_x[grad_theta mean_i Q_i(x, p_i, a_1..a_N) |_{a_j = mu(o_j, p_j)}]
             #     - actor_reg * grad_theta E[u_i^2] (MADDPG's code); the gradient clipped    FACMAC
             #   --no-centralised-gradient: Eq. (8)-(9), only a_i = mu(o_i, p_i) new in Q_i
             #   every policy_delay-th round, after the actor step, for every target network:
             #   theta' <- tau * theta + (1 - tau) * theta'                               Algorithm 1
             # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
-            # One network serves every i (theta_i = theta), so the losses average over the UAVs
-            # The paper's Q_i also reads p_i; x hides nothing here, so the critic needs no memory
+            # One network serves every i (theta_i = theta), so the losses average over the UAVs;
+            # in the actor's step p_i is stepped again from the step before (one step of BPTT)
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every and not run.stop_requested():
                 steps_since_update -= args.update_every
                 idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # the actors step once from the states stored with the transition (R2D2's)
+                # the critics and the targets step once from the states stored with the
+                # transition (as old as it is): they read critic_obs, which hides nothing, so no
+                # gradient need reach an earlier step; the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
                     next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
                                                       batch["next_actor_h"])  # a'_j, all j
-                    next_q = target_critic(batch["next_critic_obs"], next_actions,
-                                           batch["next_pos"])  # [batch, N]
+                    next_q, _ = target_critic(batch["next_critic_obs"], next_actions,
+                                              batch["next_pos"], batch["next_critic_h"])
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
-                q = critic(batch["critic_obs"], batch["actions"], batch["pos"])  # [batch, N]: Q_i
+                q, _ = critic(batch["critic_obs"], batch["actions"], batch["pos"],
+                              batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N) of each i
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -398,11 +446,20 @@ if __name__ == "__main__":
                 # the actor and the targets every policy_delay-th round only (TD3's delayed
                 # policy update): each actor step then follows a critic that moved more
                 if update_rounds % args.policy_delay == 0:
+                    # the actor's state again from the step before, so that the gradient reaches
+                    # what that step wrote into it: one step of truncated backprop through time
+                    prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
+                    _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
+                    first = batch["first_step"][:, None, None] > 0  # no step before: stored zeros
+                    h_in = torch.where(first, batch["actor_h"], h_again)  # [batch, N, hidden]
                     comm_graph = make_graph(batch["adj"], batch["pos"], device)
-                    new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, batch["actor_h"])
-                    q_new = (critic(batch["critic_obs"], new_actions, batch["pos"])  # FACMAC
-                             if args.centralised_gradient else critic.q_own_action(  # Eq. (8)
-                                 batch["critic_obs"], batch["actions"], new_actions, batch["pos"]))
+                    new_actions, pre_tanh, _ = actor(batch["obs"], comm_graph, h_in)  # [b, N, 3]
+                    if args.centralised_gradient:  # FACMAC: every a_j the current actor's
+                        q_new, _ = critic(batch["critic_obs"], new_actions, batch["pos"],
+                                          batch["critic_h"])
+                    else:  # Eq. (8): Q_i with a_i from the current actor, the others as stored
+                        q_new, _ = critic.q_own_action(batch["critic_obs"], batch["actions"],
+                                                       new_actions, batch["pos"], batch["critic_h"])
                     actor_loss = -q_new.mean()  # ascend each Q_i: Eq. (9), or FACMAC's
                     actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean()
                     actor_optimizer.zero_grad()

@@ -158,15 +158,31 @@ def run_watching_the_critic_steps(algorithm, monkeypatch, *flags):
     return found, taken
 
 
-def assert_targets_start_from_the_stored_next_states(finished):
-    """Only the online actor steps while acting, and the critic carries no state; the target actor
-    starts from the actor's next state (R2D2's stored state): next_actor_h of a transition is
-    actor_h of the row one step later of the same copy (E rows down the ring), and never zero, as
-    a GRU's output after a step."""
+def assert_each_transition_keeps_the_step_before(finished, fields):
+    """The recurrent scripts step the actor from the step before in an update (so the gradient
+    reaches what it wrote into its state): each transition's prev_<field> is <field> of the row one
+    step earlier of the same copy (E rows up the ring, which a TINY run never wraps), zero at an
+    episode's first step, which first_step flags."""
+    buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
+    first = (np.arange(filled) // args.num_envs) % args.max_steps == 0
+    assert (buffer["first_step"][:filled] == first).all()
+    later = np.flatnonzero(~first)
+    for field in fields:
+        kept = buffer["prev_" + field][:filled]
+        assert (kept[first] == 0).all(), field
+        assert (kept[later] == buffer[field][later - args.num_envs]).all(), field
+
+
+def assert_targets_start_from_the_stored_next_states(finished, nets=("actor", "critic")):
+    """Only the online networks with a state step while acting; the target networks start from
+    their next states (R2D2's stored state): next_<net>_h of a transition is <net>_h of the row one
+    step later of the same copy (E rows down the ring), and never zero, as a GRU's output after a
+    step."""
     buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
     last = (np.arange(filled) // args.num_envs) % args.max_steps == args.max_steps - 1
     within = np.flatnonzero(~last[:filled - args.num_envs])
-    stored_next = buffer["next_actor_h"][:filled]
-    assert (stored_next[within] == buffer["actor_h"][within + args.num_envs]).all()
-    assert (np.abs(stored_next).sum(axis=(1, 2)) > 0).all()
+    for net in nets:
+        stored_next = buffer[f"next_{net}_h"][:filled]
+        assert (stored_next[within] == buffer[f"{net}_h"][within + args.num_envs]).all(), net
+        assert (np.abs(stored_next).sum(axis=(1, 2)) > 0).all(), net
     assert not any(key.startswith("next_target") for key in buffer)

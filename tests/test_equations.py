@@ -111,7 +111,8 @@ def run_watching_the_rounds(script, monkeypatch, *flags):
 
 def bootstrap(script, nets, batch):
     """Q'_i(x', a'_1..a'_N) with a'_j = mu'(o'_j, p'_j), each script's networks called by hand:
-    the critics read critic_obs (x), the actors obs (o)."""
+    the critics read critic_obs (x), the actors obs (o); the transformer's critic also its own
+    stored next state."""
     actor, critic = nets["target_actor"], nets["target_critic"]
     if script == "maddpg":
         return critic(batch["next_critic_obs"], actor(batch["next_obs"])[0])
@@ -122,13 +123,14 @@ def bootstrap(script, nets, batch):
         return critic(batch["next_critic_obs"], actor(batch["next_obs"], graph)[0])
     graph = gt["make_graph"](batch["next_adj"], batch["next_pos"], "cpu")
     next_actions = actor(batch["next_obs"], graph, batch["next_actor_h"])[0]
-    return critic(batch["next_critic_obs"], next_actions, batch["next_pos"])
+    return critic(batch["next_critic_obs"], next_actions, batch["next_pos"],
+                  batch["next_critic_h"])[0]
 
 
 def q_values(script, critic, batch, actions):
-    """Q_i(x, a_1..a_N) of every i [batch, N]."""
+    """Q_i(x, a_1..a_N) of every i [batch, N] (the transformer's critic from its stored state)."""
     if script == "graph_transformer_maddpg":
-        return critic(batch["critic_obs"], actions, batch["pos"])
+        return critic(batch["critic_obs"], actions, batch["pos"], batch["critic_h"])[0]
     return critic(batch["critic_obs"], actions)
 
 

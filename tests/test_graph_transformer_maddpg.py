@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import (ROOT, TINY, assert_targets_start_from_the_stored_next_states, only_run_dir,
-                      read_json, run_for_globals, short_training_score)
+from conftest import (ROOT, TINY, assert_each_transition_keeps_the_step_before,
+                      assert_targets_start_from_the_stored_next_states, only_run_dir, read_json,
+                      run_for_globals, short_training_score)
 from env_wargame import WargameEnv
 
 # definitions only
@@ -64,28 +65,28 @@ def test_actor_and_critic_are_permutation_equivariant(transformer):
     a_perm, _, h_next_perm = actor(obs[:, perm], graph_perm, h[:, perm])
     assert torch.allclose(a[:, perm], a_perm, atol=1e-5) and torch.allclose(h_next[:, perm],
                                                                             h_next_perm, atol=1e-5)
-    q = critic(obs, actions, torch.as_tensor(pos))
-    q_perm = critic(obs[:, perm], actions[:, perm], torch.as_tensor(pos[:, perm]))
+    q, _ = critic(obs, actions, torch.as_tensor(pos), h)
+    q_perm, _ = critic(obs[:, perm], actions[:, perm], torch.as_tensor(pos[:, perm]), h[:, perm])
     assert torch.allclose(q[:, perm], q_perm, atol=1e-5)
 
 
 @pytest.mark.parametrize("transformer", [True, False])
 def test_eq8_rows_give_the_q_i_and_gradient_of_the_loop_over_agents(transformer):
-    """q_own_action runs N graphs per sample, and the head at node i of row i only: it must
+    """q_own_action runs N graphs per sample, and the GRU and head at node i of row i only: it must
     give the loop over i of a critic call on the joint action with a_i new, the same values and the
     same gradient to a_i.
     """
     torch.manual_seed(0)
     critic = gt["Critic"](*SIZES, transformer)
     obs, _, pos = random_world(5, 4)
-    pos, stored = torch.as_tensor(pos), torch.rand(5, 4, ACT)
+    pos, h, stored = torch.as_tensor(pos), torch.randn(5, 4, HIDDEN), torch.rand(5, 4, ACT)
     new = torch.rand(5, 4, ACT, requires_grad=True)
-    rows = critic.q_own_action(obs, stored, new, pos)
+    rows, _ = critic.q_own_action(obs, stored, new, pos, h)
     (grad_rows,) = torch.autograd.grad(rows.sum(), new)
     loop = []
     for i in range(4):
         joint = torch.cat([stored[:, :i], new[:, i : i + 1], stored[:, i + 1 :]], dim=1)
-        loop.append(critic(obs, joint, pos)[:, i])
+        loop.append(critic(obs, joint, pos, h)[0][:, i])
     (grad_loop,) = torch.autograd.grad(torch.stack(loop, dim=1).sum(), new)
     assert torch.allclose(rows, torch.stack(loop, dim=1), atol=1e-5)
     assert torch.allclose(grad_rows, grad_loop, atol=1e-5)
@@ -103,10 +104,30 @@ def test_isolated_uav_acts_finitely_and_the_same_weights_serve_any_n():
 
 def test_no_rnn_ignores_the_state():
     torch.manual_seed(0)
-    actor = gt["Actor"](*SIZES, True, False)
+    actor, critic = gt["Actor"](*SIZES, True, False), gt["Critic"](*SIZES, True, False)
     obs, adj, pos = random_world(3, 3)
-    graph, h = gt["make_graph"](adj, pos, "cpu"), torch.randn(3, 3, HIDDEN)
+    graph, actions, h = (gt["make_graph"](adj, pos, "cpu"), torch.rand(3, 3, ACT),
+                         torch.randn(3, 3, HIDDEN))
     assert torch.equal(actor(obs, graph, torch.zeros_like(h))[0], actor(obs, graph, h)[0])
+    pos = torch.as_tensor(pos)
+    assert torch.equal(critic(obs, actions, pos, torch.zeros_like(h))[0],
+                       critic(obs, actions, pos, h)[0])
+
+
+def test_the_critic_still_tells_actions_apart_when_its_gru_saturates():
+    """A GRU state is tanh-bounded: with Q of order -36 here it saturates, and Q would stop reading
+    the actions."""
+    torch.manual_seed(0)
+    critic = gt["Critic"](*SIZES)
+    # gates z -> 0 and candidate n -> 1: the next state is 1 whatever the input
+    with torch.no_grad():
+        critic.gru.bias_ih[HIDDEN : 2 * HIDDEN] = -50.0
+        critic.gru.bias_ih[2 * HIDDEN :] = 50.0
+    obs, _, pos = random_world(4, 3)
+    actions = torch.rand(4, 3, ACT, requires_grad=True)
+    q, state = critic(obs, actions, torch.as_tensor(pos), torch.zeros(4, 3, HIDDEN))
+    q.sum().backward()
+    assert torch.allclose(state, torch.ones_like(state)) and actions.grad.abs().sum() > 1e-2
 
 
 @pytest.fixture(scope="module", params=[1, 4], ids=["targets every step", "every 4 steps"])
@@ -121,18 +142,18 @@ def finished(request, tmp_path_factory):
 def test_states_reset_at_every_episode_start_and_carry_within(finished):
     buffer, args, filled = finished["buffer"], finished["args"], finished["buffer_filled"]
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
-    states = buffer["actor_h"][:filled]
-    assert np.all(states[step_in_episode == 0] == 0)
-    assert np.all(np.abs(states[step_in_episode > 0]).sum(axis=(1, 2)) > 0)
+    for key in ("actor_h", "critic_h"):
+        assert np.all(buffer[key][:filled][step_in_episode == 0] == 0), key
+        assert np.all(np.abs(buffer[key][:filled][step_in_episode > 0]).sum(axis=(1, 2)) > 0), key
     assert buffer["pos"].shape == (args.buffer_size, 3, 3) and buffer["adj"].dtype == bool
 
 
-def test_the_actor_alone_carries_a_state_as_in_rmaddpg(finished):
-    """The one recurrent design of both recurrent scripts: the actor's state in and out stored with
-    each transition, the target actor started from the state out, a critic without memory."""
+def test_each_transition_keeps_the_step_before_for_the_actors_second_step(finished):
+    assert_each_transition_keeps_the_step_before(finished, ["obs", "adj", "pos", "actor_h"])
+
+
+def test_targets_start_from_the_stored_next_states(finished):
     assert_targets_start_from_the_stored_next_states(finished)
-    assert sorted(k for k in finished["buffer"] if k.endswith("_h")) == ["actor_h", "next_actor_h"]
-    assert not any(isinstance(m, torch.nn.GRUCell) for m in finished["critic"].modules())
 
 
 @pytest.mark.parametrize(
@@ -149,7 +170,7 @@ def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry
         # the run's own classes
         layer = run["GraphFilter"] if name == filter_in else run["GraphAttention"]
         assert isinstance(run[name].embed, layer) and isinstance(run[name].core, layer), name
-    assert run["actor"].carry_state == carry_state
+        assert run[name].carry_state == carry_state, name
     assert run["update_rounds"] > 0
     assert read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))["episodes"] == 4
 

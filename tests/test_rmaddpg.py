@@ -48,7 +48,7 @@ def test_states_reset_to_zero_at_every_episode_start(finished):
 
 
 def test_targets_start_from_the_stored_next_states(finished):
-    assert_targets_start_from_the_stored_next_states(finished)
+    assert_targets_start_from_the_stored_next_states(finished, nets=("actor",))
 
 
 def test_stored_states_chain_through_the_episode(finished):
