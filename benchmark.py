@@ -44,6 +44,22 @@ import env_wargame
 from benchmarking import cost, fail, memory, planners, report, rows, sweep, tables
 from training_run import write_text
 
+MODES = {
+    "--print-commands": "print one command line per run not finished yet and stop",
+    "--print-sbatch": "print a Slurm array job, one task per run not finished yet, and stop",
+    "--report-only": "run nothing: curves, table and report from the runs finished so far (or "
+                     "elsewhere)",
+    "--re-evaluate": "train nothing: evaluate each finished run's model.pt again with the scripts "
+                     "as they are now (new eval.json fields), then curves, table and report",
+    "--update-cost": "train nothing: time one update round and acting alone for each script at "
+                     "each --num-agents, one after the other, and print the table",
+    "--memory-probe": "train nothing: scripted policies without memory against the oracle where "
+                      "the targets are reported every k steps (--target-report-every), and print "
+                      "the table",
+    "--planner-probe": "train nothing: the oracle's controller with the choice of targets made by "
+                       "the optimal matching, a greedy central planner or a local rule, and print "
+                       "the table"}
+"""benchmark.py's modes besides the sweep, one at a time"""
 PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set()}
 """the modes that train nothing and read no run, and the flags each reads"""
 
@@ -84,26 +100,9 @@ def parse_args(argv):
     add("--workers", type=count, default=os.cpu_count(), help="runs side by side (one core each)")
     add("--output-dir", default="benchmark", help="runs, plots and the table go here")
     add("--quick", action="store_true", help="a tiny budget per run: the pipeline, not results")
-    mode = parser.add_mutually_exclusive_group().add_argument  # a sweep, or one of these
-    mode("--print-commands", action="store_true",
-         help="print one command line per run not finished yet and stop")
-    mode("--print-sbatch", action="store_true",
-         help="print a Slurm array job, one task per run not finished yet, and stop")
-    mode("--report-only", action="store_true",
-         help="run nothing: curves, table and report from the runs finished so far (or "
-              "elsewhere)")
-    mode("--re-evaluate", action="store_true",
-         help="train nothing: evaluate each finished run's model.pt again with the scripts as "
-              "they are now (new eval.json fields), then curves, table and report")
-    mode("--update-cost", action="store_true",
-         help="train nothing: time one update round and acting alone for each script at each "
-              "--num-agents, one after the other, and print the table")
-    mode("--memory-probe", action="store_true",
-         help="train nothing: scripted policies without memory against the oracle where the "
-              "targets are reported every k steps (--target-report-every), and print the table")
-    mode("--planner-probe", action="store_true",
-         help="train nothing: the oracle's controller with the choice of targets made by the "
-              "optimal matching, a greedy central planner or a local rule, and print the table")
+    mode = parser.add_mutually_exclusive_group()  # a sweep, or one of these
+    for flag, text in MODES.items():
+        mode.add_argument(flag, action="store_true", help=text)
     add("--results", metavar="PATH", help="also write the report (RESULTS.md), its plots beside it")
     args = parser.parse_args(argv)
     for probe, reads in PROBES.items():
