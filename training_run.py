@@ -258,9 +258,8 @@ def moments_fit(optimizer):
 
 
 def tensors_problem(value):
-    """What makes the tensors inside a state dict unloadable, said as `what`, or None: a value
-    that is not finite (a diverged run's), one that is complex, sparse or on the meta device, or
-    a nest too deep to walk."""
+    """What makes the tensors inside a state dict unloadable, or None: a nest too deep to walk,
+    a tensor that is sparse or on the meta device, complex, or not finite (a diverged run's)."""
     try:
         found = list(tensors(value))
     except RecursionError:

@@ -811,27 +811,41 @@ ADAM_SETTINGS = {"eps": "x", "betas": (5.0,), "weight_decay": "x", "capturable":
 or trained it the wrong way (maximize: to a critic loss of 126,057), and one that scales by -1e6"""
 
 
+@pytest.fixture(scope="module")
+def resumed_from(trained_run, tmp_path_factory):
+    """model.pt of a TINY run of maddpg.py resumed with --init-from its trained checkpoint changed
+    by change(state) (None: as it is, run once)."""
+    clean = {}
+
+    def resume(change=None):
+        if change is None and clean:
+            return clean["model"]
+        folder = tmp_path_factory.mktemp("resumed")
+        checkpoint = tampered(trained_run, folder, change or (lambda state: None))
+        flags = [*TINY, "--total-episodes", "64", "--policy-delay", "1", "--init-from", checkpoint,
+                 "--output-dir", str(folder / "out")]
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert run_in_process("maddpg", *flags) == 0
+        model = torch.load(os.path.join(only_run_dir(folder / "out"), "model.pt"),
+                           weights_only=True)
+        if change is None:
+            clean["model"] = model
+        return model
+
+    return resume
+
+
 @pytest.mark.parametrize("setting, value", [*ADAM_SETTINGS.items(), ("weight_decay", -1e6)])
-def test_a_checkpoints_adam_settings_are_not_taken_only_its_moments(setting, value, trained_run,
-                                                                    tmp_path):
+def test_a_checkpoints_adam_settings_are_not_taken_only_its_moments(setting, value, resumed_from):
     """--init-from takes Adam's moments and step count from a checkpoint, and the script's own
     settings, as it takes its own lr: the run trains as one from a clean checkpoint does."""
     def change(state):
         critic_adam(state)[setting] = value
 
-    flags = [*TINY, "--total-episodes", "64", "--policy-delay", "1"]
-    runs = {}
-    for name, change_of_run in [("clean", lambda state: None), ("tampered", change)]:
-        (tmp_path / name).mkdir()
-        checkpoint = tampered(trained_run, tmp_path / name, change_of_run)
-        with contextlib.redirect_stdout(io.StringIO()):
-            assert run_in_process("maddpg", *flags, "--init-from", checkpoint, "--output-dir",
-                                  str(tmp_path / name / "out")) == 0
-        runs[name] = torch.load(os.path.join(only_run_dir(tmp_path / name / "out"), "model.pt"),
-                                weights_only=True)
-    assert critic_adam(runs["tampered"]) == critic_adam(runs["clean"])
-    assert all(torch.equal(tampered_weight, clean_weight) for tampered_weight, clean_weight in
-               zip(runs["tampered"]["critic"].values(), runs["clean"]["critic"].values()))
+    clean, changed = resumed_from(), resumed_from(change)
+    assert critic_adam(changed) == critic_adam(clean)
+    assert all(torch.equal(changed_weight, clean_weight) for changed_weight, clean_weight in
+               zip(changed["critic"].values(), clean["critic"].values()))
 
 
 def first_moments(state):
