@@ -230,6 +230,7 @@ def running_elsewhere(folder):
 
 
 def marker_alive(path):
+    """Whether a marker file names a live process here, or any process on another machine."""
     try:
         with open(path) as f:
             host, pid = f.read().split()
@@ -280,8 +281,9 @@ def run(args, variant, num_agents, seed, again=frozenset()):
     with new_file(folder, "log.txt") as log, new_file(folder, RUNNING) as marker:
         process = subprocess.Popen(command(args, variant, num_agents, seed), stdout=log,
                                    stderr=log)
-        marker.write(f"{platform.node()} {process.pid}\n")  # the child's, which outlives a
-        marker.flush()  # killed sweep
+        # the child's PID, not the sweep's: the child outlives a sweep that was killed
+        marker.write(f"{platform.node()} {process.pid}\n")
+        marker.flush()
         running[process.pid] = process
         if stopped:  # the signal came while it started
             process.send_signal(stopped[0])
