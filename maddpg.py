@@ -1,7 +1,7 @@
 """MADDPG (Lowe et al. 2017) on the UAV/radar world: Table 1's "MADDPG" row in Wei et al. (2023).
 
 Each UAV i has a decentralised actor a_i = mu_i(o_i) and a centralised critic Q_i(o_1..o_N,
-a_1..a_N), trained by Eq. (6)-(9), with weights on an agent axis: one batched product for all N.
+a_1..a_N), trained by Eq. (6)-(9): N DDPG agents whose critics read every agent.
 """
 
 import copy
@@ -102,82 +102,47 @@ class Args:
 
 
 # ALGO LOGIC: networks
-class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent:
-    what N nn.Linear called in a loop compute, in one batched product (tests/test_maddpg.py holds
-    the two equal; graph_maddpg.py needs neither: one set of weights serves every UAV)."""
-
-    def __init__(self, num_agents, in_dim, out_dim):
-        super().__init__()
-        bound = 1.0 / in_dim**0.5  # nn.Linear's default initialisation, per agent
-        self.weight = nn.Parameter(torch.empty(num_agents, in_dim, out_dim).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(num_agents, out_dim).uniform_(-bound, bound))
-
-    def forward(self, inputs):
-        by_agent = inputs.transpose(0, 1)  # [N, batch, in]
-        out = torch.baddbmm(self.bias.unsqueeze(1), by_agent, self.weight)  # b_i + in_i W_i, per i
-        return out.transpose(0, 1)  # [batch, N, out]
-
-
 class Actor(nn.Module):
-    """a_i = mu_i(o_i): every UAV acts on its own observation only (decentralised execution)."""
+    """a_i = mu_i(o_i): N separate networks, mu_i reads UAV i's own observation only (decentralised
+    execution), each DDPG's actor."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim):
         super().__init__()
-        self.embed = nn.Sequential(AgentLinear(num_agents, obs_dim, hidden_dim), nn.ReLU())
-        self.core = nn.Sequential(AgentLinear(num_agents, hidden_dim, hidden_dim), nn.ReLU())
-        self.head = AgentLinear(num_agents, hidden_dim, act_dim)
+        self.mu = nn.ModuleList(nn.Sequential(
+            nn.Linear(obs_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim), nn.ReLU(),
+            nn.Linear(hidden_dim, act_dim)) for _ in range(num_agents))
 
     def forward(self, obs):
         """obs [batch, N, obs_dim] -> actions in [-1, 1] and their pre-tanh values."""
-        features = self.core(self.embed(obs))  # [batch, N, hidden]
-        pre_tanh = self.head(features)  # [batch, N, act_dim]
+        pre_tanh = torch.stack([mu_i(obs[:, i]) for i, mu_i in enumerate(self.mu)], dim=1)
         return torch.tanh(pre_tanh), pre_tanh
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, a_1..a_N): each critic sees every observation and action (centralised)."""
+    """Q_i(o_1..o_N, a_1..a_N): N separate networks, each of every observation and action
+    (centralised), each DDPG's critic."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim):
         super().__init__()
-        self.num_agents = num_agents
         joint_dim = num_agents * (obs_dim + act_dim)
-        self.embed = nn.Sequential(AgentLinear(num_agents, joint_dim, hidden_dim), nn.ReLU())
-        self.core = nn.Sequential(AgentLinear(num_agents, hidden_dim, hidden_dim), nn.ReLU())
-        self.head = AgentLinear(num_agents, hidden_dim, 1)
+        self.q = nn.ModuleList(nn.Sequential(
+            nn.Linear(joint_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim),
+            nn.ReLU(), nn.Linear(hidden_dim, 1)) for _ in range(num_agents))
 
     def forward(self, obs, actions):
         """Q_i(x, a_1..a_N) of every i: [batch, N, obs_dim], [batch, N, act_dim] -> [batch, N]."""
-        joint = actions.unsqueeze(1).expand(-1, self.num_agents, -1, -1)  # the same for every i
-        return self.q_of_joint_actions(obs, joint)
+        return self.q_own_action(obs, actions, actions)
 
     def q_own_action(self, obs, stored_actions, new_actions):
         """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
-        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
-        (a test holds the two equal, values and gradients)."""
-        own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
-                            stored_actions.unsqueeze(1))
-        return self.q_of_joint_actions(obs, joint)
-
-    def q_of_joint_actions(self, obs, joint):
-        """Q_i(x, joint[:, i]) of every critic i: each reads its own row of joint [batch, N, N,
-        act_dim]."""
-        batch, n = obs.shape[0], self.num_agents
-        x = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x = (o_1..o_N), the same for every i
-        inputs = torch.cat([x, joint.reshape(batch, n, -1)], dim=-1)  # [batch, N, N * (obs + act)]
-        return self.head(self.core(self.embed(inputs))).squeeze(-1)
-
-
-def clip_grad_norm_per_agent_(module, max_norm):
-    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
-    nn.utils.clip_grad_norm_ on each of N separate networks does (tests/test_maddpg.py holds the
-    two equal), for weights batched by agent."""
-    grads = [p.grad for p in module.parameters()]
-    norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
-    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]
-    for g in grads:
-        g.mul_(scale.view(-1, *[1] * (g.dim() - 1)))
+        stored."""
+        x = obs.flatten(1)  # x = (o_1..o_N): [batch, N * obs_dim]
+        q = []
+        for i, q_i in enumerate(self.q):
+            joint = torch.cat([stored_actions[:, :i], new_actions[:, i:i + 1],
+                               stored_actions[:, i + 1:]], dim=1)  # a_i new, a_j stored
+            q.append(q_i(torch.cat([x, joint.flatten(1)], dim=-1)))
+        return torch.cat(q, dim=-1)  # [batch, N]
 
 
 def make_policy(actor, device):
@@ -297,7 +262,8 @@ if __name__ == "__main__":
                 critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
-                clip_grad_norm_per_agent_(critic, args.max_grad_norm)
+                for q_i in critic.q:  # each UAV's critic clipped on its own
+                    nn.utils.clip_grad_norm_(q_i.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
                 # the actor and the targets every policy_delay-th round only (TD3's delayed
@@ -310,7 +276,8 @@ if __name__ == "__main__":
                     actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean((0, 2)).sum()
                     actor_optimizer.zero_grad()
                     actor_loss.backward()
-                    clip_grad_norm_per_agent_(actor, args.max_grad_norm)
+                    for mu_i in actor.mu:  # each UAV's actor clipped on its own
+                        nn.utils.clip_grad_norm_(mu_i.parameters(), args.max_grad_norm)
                     actor_optimizer.step()
 
                     # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)

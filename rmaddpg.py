@@ -1,7 +1,7 @@
 """R-MADDPG (Wang et al. 2020) on the UAV/radar world: Table 1's "RMADDPG" row in Wei et al. (2023).
 
 Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised critic Q_i(o_1..o_N,
-a_1..a_N), trained by Eq. (6)-(9), with weights on an agent axis: one batched product for all N.
+a_1..a_N), trained by Eq. (6)-(9): N DDPG agents whose critics read every agent.
 The actor carries a GRU state p_i through the episode (Eq. 5), zero when the episode starts.
 """
 
@@ -105,104 +105,69 @@ class Args:
 
 
 # ALGO LOGIC: networks
-class AgentLinear(nn.Module):
-    """N independent linear layers at once: [batch, N, in] -> [batch, N, out], weights per agent:
-    what N nn.Linear called in a loop compute, in one batched product (tests/test_maddpg.py holds
-    the two equal; graph_maddpg.py needs neither: one set of weights serves every UAV)."""
-
-    def __init__(self, num_agents, in_dim, out_dim):
-        super().__init__()
-        bound = 1.0 / in_dim**0.5  # nn.Linear's default initialisation, per agent
-        self.weight = nn.Parameter(torch.empty(num_agents, in_dim, out_dim).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(num_agents, out_dim).uniform_(-bound, bound))
-
-    def forward(self, inputs):
-        by_agent = inputs.transpose(0, 1)  # [N, batch, in]
-        out = torch.baddbmm(self.bias.unsqueeze(1), by_agent, self.weight)  # b_i + in_i W_i, per i
-        return out.transpose(0, 1)  # [batch, N, out]
-
-
-class AgentGRUCell(nn.Module):
-    """Eq. (5), p_{t+1} = RNN(h_t, p_t), as N independent GRU cells (nn.GRUCell's equations) of
-    the paper's features h_t [batch, N, in] and state p_t [batch, N, H], in torch's letters x and
-    h (so that h' = p_{t+1}):
+class RecurrentActor(nn.Module):
+    """mu_i, one UAV's actor: a GRU cell between two linear layers. Eq. (5), p_{t+1} = RNN(h_t,
+    p_t), of the paper's features h_t and state p_t is nn.GRUCell's, in torch's letters x and h
+    (so that h' = p_{t+1}):
       r = sigmoid(W_r x + U_r h),  z = sigmoid(W_z x + U_z h),  n = tanh(W_n x + r * (U_n h)),
       h' = (1 - z) * n + z * h,  each product with its bias.
     Its state is stored with each transition and replayed from there (R2D2's "stored state")."""
 
-    def __init__(self, num_agents, in_dim, hidden_dim, carry_state=True):
+    def __init__(self, obs_dim, act_dim, hidden_dim, carry_state):
         super().__init__()
         self.carry_state = carry_state  # False: the state is zeroed every step, nothing remembered
-        self.input_gates = AgentLinear(num_agents, in_dim, 3 * hidden_dim)
-        self.hidden_gates = AgentLinear(num_agents, hidden_dim, 3 * hidden_dim)
+        self.embed = nn.Sequential(nn.Linear(obs_dim, hidden_dim), nn.ReLU())
+        self.core = nn.GRUCell(hidden_dim, hidden_dim)
+        self.head = nn.Linear(hidden_dim, act_dim)
 
-    def forward(self, x, h):
+    def forward(self, obs, h):
+        """o_i [batch, obs_dim], p_i [batch, hidden] -> pre-tanh a_i and p_i' = RNN(h, p_i)."""
         h = h if self.carry_state else torch.zeros_like(h)
-        x_r, x_z, x_n = self.input_gates(x).chunk(3, -1)  # W x + b: [batch, N, H] each
-        h_r, h_z, h_n = self.hidden_gates(h).chunk(3, -1)  # U h + b: [batch, N, H] each
-        reset, update = torch.sigmoid(x_r + h_r), torch.sigmoid(x_z + h_z)
-        return (1 - update) * torch.tanh(x_n + reset * h_n) + update * h
+        next_h = self.core(self.embed(obs), h)  # the next state p_{t+1} = RNN(h_t, p_t), Eq. (5)
+        return self.head(next_h), next_h
 
 
 class Actor(nn.Module):
-    """a_i, p_i' = mu_i(o_i, p_i): each UAV acts on its observation and memory (decentralised)."""
+    """a_i, p_i' = mu_i(o_i, p_i): N separate networks, each UAV acts on its observation and
+    memory (decentralised execution)."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim, carry_state=True):
         super().__init__()
-        self.embed = nn.Sequential(AgentLinear(num_agents, obs_dim, hidden_dim), nn.ReLU())
-        self.core = AgentGRUCell(num_agents, hidden_dim, hidden_dim, carry_state)
-        self.head = AgentLinear(num_agents, hidden_dim, act_dim)
+        self.mu = nn.ModuleList(RecurrentActor(obs_dim, act_dim, hidden_dim, carry_state)
+                                for _ in range(num_agents))
 
     def forward(self, obs, h):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
-        features = self.core(self.embed(obs), h)  # the next state p_{t+1} = RNN(h_t, p_t), Eq. (5)
-        pre_tanh = self.head(features)  # [batch, N, act_dim]
-        return torch.tanh(pre_tanh), pre_tanh, features
+        pre_tanh, next_h = zip(*[mu_i(obs[:, i], h[:, i]) for i, mu_i in enumerate(self.mu)])
+        pre_tanh, next_h = torch.stack(pre_tanh, dim=1), torch.stack(next_h, dim=1)
+        return torch.tanh(pre_tanh), pre_tanh, next_h
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, a_1..a_N): each critic sees every observation and action (centralised)."""
+    """Q_i(o_1..o_N, a_1..a_N): N separate networks, each of every observation and action
+    (centralised), each DDPG's critic."""
 
     def __init__(self, num_agents, obs_dim, act_dim, hidden_dim):
         super().__init__()
-        self.num_agents = num_agents
         joint_dim = num_agents * (obs_dim + act_dim)
-        self.embed = nn.Sequential(AgentLinear(num_agents, joint_dim, hidden_dim), nn.ReLU())
-        self.core = nn.Sequential(AgentLinear(num_agents, hidden_dim, hidden_dim), nn.ReLU())
-        self.head = AgentLinear(num_agents, hidden_dim, 1)
+        self.q = nn.ModuleList(nn.Sequential(
+            nn.Linear(joint_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim),
+            nn.ReLU(), nn.Linear(hidden_dim, 1)) for _ in range(num_agents))
 
     def forward(self, obs, actions):
         """Q_i(x, a_1..a_N) of every i: [batch, N, obs_dim], [batch, N, act_dim] -> [batch, N]."""
-        joint = actions.unsqueeze(1).expand(-1, self.num_agents, -1, -1)  # the same for every i
-        return self.q_of_joint_actions(obs, joint)
+        return self.q_own_action(obs, actions, actions)
 
     def q_own_action(self, obs, stored_actions, new_actions):
         """Eq. (8)'s Q_i of every i: a_i from the current actor, the other agents' actions as
-        stored. Row i of `joint` is critic i's joint action: one call for the N of a loop over i
-        (a test holds the two equal, values and gradients)."""
-        own = torch.eye(self.num_agents, dtype=torch.bool, device=obs.device)[..., None]  # j == i
-        joint = torch.where(own, new_actions.unsqueeze(1),  # [batch, row i, agent j, act_dim]
-                            stored_actions.unsqueeze(1))
-        return self.q_of_joint_actions(obs, joint)
-
-    def q_of_joint_actions(self, obs, joint):
-        """Q_i(x, joint[:, i]) of every critic i: each reads its own row of joint [batch, N, N,
-        act_dim]."""
-        batch, n = obs.shape[0], self.num_agents
-        x = obs.reshape(batch, 1, -1).expand(batch, n, -1)  # x = (o_1..o_N), the same for every i
-        inputs = torch.cat([x, joint.reshape(batch, n, -1)], dim=-1)  # [batch, N, N * (obs + act)]
-        return self.head(self.core(self.embed(inputs))).squeeze(-1)
-
-
-def clip_grad_norm_per_agent_(module, max_norm):
-    """Clip each agent's gradient norm on its own (the agent axis is every parameter's first): what
-    nn.utils.clip_grad_norm_ on each of N separate networks does (tests/test_maddpg.py holds the
-    two equal), for weights batched by agent."""
-    grads = [p.grad for p in module.parameters()]
-    norms = torch.stack([g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads]).sum(0).sqrt()
-    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # [N]
-    for g in grads:
-        g.mul_(scale.view(-1, *[1] * (g.dim() - 1)))
+        stored."""
+        x = obs.flatten(1)  # x = (o_1..o_N): [batch, N * obs_dim]
+        q = []
+        for i, q_i in enumerate(self.q):
+            joint = torch.cat([stored_actions[:, :i], new_actions[:, i:i + 1],
+                               stored_actions[:, i + 1:]], dim=1)  # a_i new, a_j stored
+            q.append(q_i(torch.cat([x, joint.flatten(1)], dim=-1)))
+        return torch.cat(q, dim=-1)  # [batch, N]
 
 
 def make_policy(actor, device):
@@ -212,7 +177,8 @@ def make_policy(actor, device):
     def act_fn(obs, info):
         with torch.inference_mode():
             obs = torch.as_tensor(obs, device=device)
-            h = memory.get("h", torch.zeros(*obs.shape[:2], actor.head.weight.shape[1]).to(device))
+            width = actor.mu[0].core.hidden_size
+            h = memory.get("h", torch.zeros(*obs.shape[:2], width, device=device))
             actions, _, memory["h"] = actor(obs, h)
             return actions.cpu().numpy()
     return act_fn
@@ -332,7 +298,8 @@ if __name__ == "__main__":
                 critic_loss = (q - td_target).pow(2).mean(0).sum()  # Eq. (6), summed over i
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
-                clip_grad_norm_per_agent_(critic, args.max_grad_norm)
+                for q_i in critic.q:  # each UAV's critic clipped on its own
+                    nn.utils.clip_grad_norm_(q_i.parameters(), args.max_grad_norm)
                 critic_optimizer.step()
 
                 # the actor and the targets every policy_delay-th round only (TD3's delayed
@@ -346,7 +313,8 @@ if __name__ == "__main__":
                     actor_loss = actor_loss + args.actor_reg * pre_tanh.pow(2).mean((0, 2)).sum()
                     actor_optimizer.zero_grad()
                     actor_loss.backward()
-                    clip_grad_norm_per_agent_(actor, args.max_grad_norm)
+                    for mu_i in actor.mu:  # each UAV's actor clipped on its own
+                        nn.utils.clip_grad_norm_(mu_i.parameters(), args.max_grad_norm)
                     actor_optimizer.step()
 
                     # soft target update, theta' <- tau * theta + (1 - tau) * theta' (Algorithm 1)

@@ -11,6 +11,7 @@ import runpy
 import numpy as np
 import pytest
 import torch
+import torch.nn as nn
 
 from conftest import ALGORITHMS, ROOT, TINY, run_for_globals
 import training_run
@@ -134,15 +135,27 @@ def q_values(script, critic, batch, actions):
     return critic(batch["critic_obs"], actions)
 
 
+def clipped_by_hand(script, net, max_norm):
+    """The gradients of net after the scripts' clip, by nn.utils.clip_grad_norm_ on each UAV's own
+    network (maddpg.py, rmaddpg.py: critic.q[i], actor.mu[i]) or on the one shared network."""
+    if script in ("maddpg", "rmaddpg"):
+        groups = net.q if hasattr(net, "q") else net.mu
+    else:
+        groups = [net]
+    for group in groups:
+        nn.utils.clip_grad_norm_(group.parameters(), max_norm)
+    return [param.grad for param in net.parameters()]
+
+
 @pytest.mark.parametrize("script", ALGORITHMS)
 def test_the_td_target_and_the_critic_loss_of_a_round_by_hand(script, monkeypatch):
     """Eq. (7) and (6) recomputed from the last round's batch with the networks as they were at its
     critic step, on a world where targets are reported every 4 steps (critic_obs, which sees them
     always, is then not obs): y_i = r_i + gamma (1 - d) Q'_i(x', a'), L = sum_i or mean_i of
     mean_batch (Q_i(x, a) - y_i)^2 (per-agent critics sum, a shared one averages), and the
-    gradient the critic step applies (unclipped here)."""
+    gradient the critic step applies, clipped (a clip of 0.01 binds every UAV's critic)."""
     found, taken = run_watching_the_rounds(script, monkeypatch, "--target-report-every", "4",
-                                           "--max-grad-norm", "1e6")
+                                           "--max-grad-norm", "0.01")
     batch, args, nets = found["batch"], found["args"], taken["critic"]
     assert not torch.equal(batch["obs"], batch["critic_obs"])  # a swap of the two would show
     with torch.no_grad():
@@ -154,16 +167,18 @@ def test_the_td_target_and_the_critic_loss_of_a_round_by_hand(script, monkeypatc
     assert torch.allclose(found["td_target"], y, atol=1e-5)
     assert torch.allclose(found["critic_loss"].detach(), loss.detach(), rtol=1e-5)
     loss.backward()
-    for applied, by_hand in zip(taken["critic"]["grads"], nets["critic"].parameters()):
-        assert torch.allclose(applied, by_hand.grad, rtol=1e-4, atol=1e-7)
+    by_hand = clipped_by_hand(script, nets["critic"], args.max_grad_norm)
+    for applied, expected in zip(taken["critic"]["grads"], by_hand):
+        assert torch.allclose(applied, expected, rtol=1e-4, atol=1e-7)
 
 
 def test_the_actor_loss_of_eq_9_and_its_gradient_by_hand(monkeypatch):
     """maddpg.py's last actor step: for each UAV i apart, a_i = mu_i(o_i) and the other actions as
     stored, J_i = mean_batch Q_i(x, a_1..a_N) - actor_reg * mean(u_i^2), u_i the pre-tanh output;
-    the loss is -sum_i J_i, and its gradient is the one the actor step applies (unclipped here)."""
+    the loss is -sum_i J_i, and its gradient, clipped for each mu_i on its own, is the one the
+    actor step applies."""
     found, taken = run_watching_the_rounds("maddpg", monkeypatch, "--policy-delay", "1",
-                                           "--max-grad-norm", "1e6", "--target-report-every", "4")
+                                           "--max-grad-norm", "0.01", "--target-report-every", "4")
     batch, args, nets = found["batch"], found["args"], taken["actor"]
     actor, critic = nets["actor"], nets["critic"]
     actions, pre_tanh = actor(batch["obs"])  # [batch, N, act_dim]: row i is mu_i(o_i)
@@ -176,5 +191,5 @@ def test_the_actor_loss_of_eq_9_and_its_gradient_by_hand(monkeypatch):
     assert torch.allclose(found["actor_loss"].detach(), loss.detach(), rtol=1e-5)
     actor.zero_grad()
     loss.backward()
-    for applied, by_hand in zip(nets["grads"], actor.parameters()):
-        assert torch.allclose(applied, by_hand.grad, rtol=1e-4, atol=1e-7)
+    for applied, expected in zip(nets["grads"], clipped_by_hand("maddpg", actor, 0.01)):
+        assert torch.allclose(applied, expected, rtol=1e-4, atol=1e-7)

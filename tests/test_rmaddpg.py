@@ -109,22 +109,8 @@ def test_the_ablation_flag_zeroes_the_state_of_the_trained_actors(tmp_path):
         with torch.no_grad():
             zero = run[name](obs, torch.zeros(4, N, width))[0]
             other = run[name](obs, torch.randn(4, N, width))[0]
-        assert not run[name].core.carry_state and torch.equal(zero, other), name
-
-
-def test_gru_cell_matches_torch_gru_cell():
-    """AgentGRUCell is torch.nn.GRUCell per agent; check agent 1 against torch's own cell with its
-    weights."""
-    torch.manual_seed(0)
-    cell = rmaddpg["AgentGRUCell"](N, 5, 4)
-    reference = torch.nn.GRUCell(5, 4)
-    with torch.no_grad():
-        reference.weight_ih.copy_(cell.input_gates.weight[1].T)
-        reference.bias_ih.copy_(cell.input_gates.bias[1])
-        reference.weight_hh.copy_(cell.hidden_gates.weight[1].T)
-        reference.bias_hh.copy_(cell.hidden_gates.bias[1])
-    x, h = torch.randn(6, N, 5), torch.randn(6, N, 4)
-    assert torch.allclose(cell(x, h)[:, 1], reference(x[:, 1], h[:, 1]), atol=1e-6)
+        assert not any(mu_i.carry_state for mu_i in run[name].mu), name
+        assert torch.equal(zero, other), name
 
 
 def test_short_training_beats_random_clearly(short_trainings):

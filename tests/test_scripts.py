@@ -902,7 +902,7 @@ def with_file_size_limit(limit):
 
 @pytest.mark.parametrize("limit, unwritten, left", [
     (1, "cannot hold a run folder: File too large", False),  # not even args.json
-    (30_000, "cannot write model.pt and learning_curve.png in", True)])  # progress.csv only
+    (30_000, "cannot write model.pt", True)])  # progress.csv, and the curve if it is small
 def test_a_full_disk_is_said_in_one_sentence(limit, unwritten, left, tmp_path):
     """What could not be written, in one sentence; a run refused before it began leaves no folder
     behind, one refused at the save keeps its progress.csv."""
