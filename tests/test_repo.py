@@ -39,7 +39,7 @@ def test_no_python_line_is_longer_than_100_characters():
     assert not long, long
 
 
-def test_torch_is_pinned_to_the_local_cpu_wheel():
+def test_torch_is_pinned_to_the_release_the_records_ran_on():
     requirements = (ROOT / "requirements.txt").read_text().splitlines()
     assert "torch==2.13.0" in requirements
 

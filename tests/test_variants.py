@@ -8,8 +8,8 @@ import pytest
 from conftest import ALGORITHMS, ROOT, changed_lines
 
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
-MEASURED_DIFFS = {("maddpg", "rmaddpg"): 90,
-                  ("maddpg", "graph_maddpg"): 169,
+MEASURED_DIFFS = {("maddpg", "rmaddpg"): 99,
+                  ("maddpg", "graph_maddpg"): 154,
                   ("graph_maddpg", "graph_transformer_maddpg"): 265}
 """changed lines (`diff a.py b.py | grep -c '^[<>]'`) of each pair as the README states them"""
 DIFF_BUDGETS = {pair: round(1.1 * count) for pair, count in MEASURED_DIFFS.items()}
