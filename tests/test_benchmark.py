@@ -986,10 +986,15 @@ def test_a_signal_stops_the_sweep_in_one_sentence_and_starts_no_other_run(who, s
     assert not list((out / "runs").glob(f"*/{sweep.RUNNING}"))  # its own marker is gone
 
 
-@pytest.mark.parametrize("damage, message", [
+BAD_ARGS_JSON = [
     (None, "no args.json"), ('{"seed": 1, "total_ep', "cannot read its files (JSONDecodeError)"),
-    ("[1, 2]", "its args.json holds a JSON list, not a run's Args")])
-@pytest.mark.parametrize("mode", [[], ["--print-commands"], ["--report-only"]])
+    ("[1, 2]", "its args.json holds a JSON list, not a run's Args")]
+"""an args.json missing, cut short or not an object, and what the sweep says of it"""
+
+
+@pytest.mark.parametrize("damage, message, mode", [
+    *[(*bad, mode) for bad in BAD_ARGS_JSON for mode in (["--print-commands"], ["--report-only"])],
+    (*BAD_ARGS_JSON[-1], [])])  # the sweep trains the run again: once is enough
 def test_a_run_folder_with_a_bad_args_json_counts_as_not_finished(damage, message, mode, quick,
                                                                   tmp_path, capsys):
     """Missing, cut short or not an object: one line, and the run counts as not finished, in
