@@ -244,17 +244,11 @@ def moments(optimizer, saved):
 
 
 def moments_fit(optimizer):
-    """Whether every state tensor of a loaded optimizer (Adam's moments) has its parameter's shape
-    and its step is a count: torch loads any shapes, and the first step would fail on them."""
-    for group in optimizer.param_groups:
-        for param in group["params"]:
-            for key, value in optimizer.state.get(param, {}).items():
-                if key == "step":
-                    if torch.as_tensor(value).numel() != 1:
-                        return False
-                elif not isinstance(value, torch.Tensor) or value.shape != param.shape:
-                    return False
-    return True
+    """Whether each of a loaded optimizer's Adam moments has its parameter's shape (moments has
+    checked the step counts): torch loads any shapes, and the first step would fail on them."""
+    return all(optimizer.state[param][key].shape == param.shape
+               for group in optimizer.param_groups for param in group["params"]
+               if param in optimizer.state for key in ("exp_avg", "exp_avg_sq"))
 
 
 def tensors_problem(value):

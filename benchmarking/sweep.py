@@ -370,10 +370,9 @@ def sweep(args, plan):
     if later and not stopped:
         failed += in_parallel(args, job, [p for p in later if starts_from(args, *p)],
                               "benchmark, from 3 UAVs")
-    for variant, num_agents, seed in (p for p in later if starts_from(args, *p) == ""):
-        if not stopped:
-            print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not "
-                  "finish")
+    waiting = [] if stopped else [p for p in later if starts_from(args, *p) == ""]
+    for variant, num_agents, seed in waiting:  # after a signal, the sentence says it all
+        print(f"not run: {variant}, N = {num_agents}, seed {seed}: its 3-UAV run did not finish")
     return failed
 
 
