@@ -14,6 +14,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
     python benchmark.py --memory-probe                 # what a policy without memory can do
     python benchmark.py --planner-probe                # how fast each way of picking targets is
+    python benchmark.py --lab                          # the lab sheet's short runs, seeds 1-5
 
 At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
@@ -41,7 +42,7 @@ import sys
 import tempfile
 
 import env_wargame
-from benchmarking import cost, fail, memory, planners, report, rows, sweep, tables
+from benchmarking import cost, fail, lab, memory, planners, report, rows, sweep, tables
 from training_run import write_text
 
 MODES = {
@@ -58,10 +59,13 @@ MODES = {
                       "the table",
     "--planner-probe": "train nothing: the oracle's controller with the choice of targets made by "
                        "the optimal matching, a greedy central planner or a local rule, and print "
-                       "the table"}
+                       "the table",
+    "--lab": "the lab sheet's short trainings (docs/lab.md), each exercise on seeds 1-5, then "
+             "results/lab.json"}
 """benchmark.py's modes besides the sweep, one at a time"""
-PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set()}
-"""the modes that train nothing and read no run, and the flags each reads"""
+PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set(),
+          "lab": {"workers", "output_dir"}}
+"""the modes that run no row of the plan, and the flags each reads"""
 
 
 def count(text):
@@ -110,7 +114,8 @@ def parse_args(argv):
                   if name != probe and name not in reads and value != parser.get_default(name)]
         if getattr(args, probe) and unread:
             flags = ", ".join(f"--{name.replace('_', '-')}" for name in sorted(reads))
-            fail(f"--{probe.replace('_', '-')} reads no run and none of {', '.join(unread)}: "
+            fail(f"--{probe.replace('_', '-')} reads no run of the plan and none of "
+                 f"{', '.join(unread)}: "
                  "give it alone" + f" or with {flags}" * bool(reads))
     for name in ("variants", "seeds", "num_agents"):
         given = getattr(args, name)
@@ -182,6 +187,9 @@ def main(argv=None):
     if args.planner_probe:
         print(planners.planner_table())
         return 0
+    if args.lab:
+        return lab.lab(args.output_dir, args.workers, os.path.join(rows.ROOT, "results",
+                                                                   "lab.json"))
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
     if args.print_sbatch or args.print_commands:

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import training_run
+from benchmarking.lab import SHORT_TRAINING, SHORT_TRAINING_OF
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 ALGORITHMS = [name for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")
@@ -25,15 +26,6 @@ TINY = ("--no-capture-gif --total-episodes 32 --num-envs 16 --learning-starts 25
 TINY += ["--eval-num-agents"]  # no zero-shot evaluation: the tests that want one ask for it
 """a budget that still makes about ten update rounds: 800 env steps, learning from step 256, one
 round per 50"""
-
-
-SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
-                  " --eval-episodes 50 --no-capture-gif --eval-num-agents").split()
-"""a training of about a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps, to
-learn in fewer steps), each script's defaults otherwise"""
-SHORT_TRAINING_OF = {"graph_transformer_maddpg": ["--batch-size", "64", "--update-every", "10"]}
-"""where a script learns more in that minute with smaller, more frequent rounds (the transformer:
-0.45 against 0.06 with SHORT_TRAINING alone)"""
 
 
 def changed_lines(a, b):

@@ -22,8 +22,8 @@ import pytest
 
 import benchmark
 import env_wargame
-from benchmarking import claims, cost, memory, planners, report, rows, sweep, tables
-from conftest import ROOT
+from benchmarking import claims, cost, lab, memory, planners, report, rows, sweep, tables
+from conftest import ROOT, TINY
 
 ROWS = ["MADDPG", "GT on critic and actor"]
 
@@ -264,10 +264,12 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     ("--results {tmp}/binary.md", "--results {tmp}/binary.md cannot be read as text "
      "(UnicodeDecodeError)"),
     ("--report-only --print-commands", "--print-commands: not allowed with argument --report-only"),
-    ("--planner-probe --quick --num-agents 6", "--planner-probe reads no run and none of "
-     "--num-agents, --output-dir, --quick: give it alone"),
-    ("--memory-probe --results {tmp}/R.md", "--memory-probe reads no run and none of --output-dir, "
-     "--results: give it alone"),
+    ("--planner-probe --quick --num-agents 6", "--planner-probe reads no run of the plan and none "
+     "of --num-agents, --output-dir, --quick: give it alone"),
+    ("--memory-probe --results {tmp}/R.md", "--memory-probe reads no run of the plan and none of "
+     "--output-dir, --results: give it alone"),
+    ("--lab --seeds 4", "--lab reads no run of the plan and none of --seeds: give it alone or "
+     "with --output-dir, --workers"),
     ("--update-cost --report-only", "--report-only: not allowed with argument --update-cost"),
 ])
 def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
@@ -1055,3 +1057,38 @@ def test_the_slurm_jobs_collect_line_reports_whatever_the_print_flag_was_typed_a
         assert benchmark.main([*argv, "--print-sb"]) == 0
     collect = next(line for line in stdout.getvalue().splitlines() if "--report-only" in line)
     assert "--print-s" not in collect and collect.endswith("--report-only")
+
+
+def test_the_lab_trains_each_change_in_a_copy_and_resumes(tmp_path, monkeypatch, capsys):
+    """benchmark.py --lab, at TINY's budget, two exercises on two seeds: the changed script runs
+    from a scratch copy (the repository's file stays as it was) and scores otherwise than the
+    script, a second call runs nothing again, and results/lab.json gets each exercise's seeds."""
+    change = lab.EXERCISES["no_target_networks"]
+    monkeypatch.setattr(lab, "SHORT_TRAINING", TINY)
+    monkeypatch.setattr(lab, "SEEDS", (1, 2))
+    monkeypatch.setattr(lab, "EXERCISES", {"maddpg": lab.EXERCISES["maddpg"],
+                                           "no_target_networks": change})
+    script = (ROOT / "maddpg.py").read_text()
+    records = tmp_path / "lab.json"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert lab.lab(str(tmp_path / "out"), 2, str(records)) == 0
+    assert (ROOT / "maddpg.py").read_text() == script
+    written = json.loads(records.read_text())
+    assert list(written) == ["maddpg", "no_target_networks"]
+    assert written["no_target_networks"]["change"] == [list(pair) for pair in change[2]]
+    assert all(list(w["score"]) == list(w["cpu_seconds"]) == ["1", "2"] for w in written.values())
+    assert written["maddpg"]["score"] != written["no_target_networks"]["score"]
+    runs = sorted((tmp_path / "out" / "lab").glob("*__s*/*/args.json"))
+    assert len(runs) == 4
+    records.unlink()
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert lab.lab(str(tmp_path / "out"), 2, str(records)) == 0
+    assert "seed" not in printed.getvalue() and json.loads(records.read_text()) == written
+    assert sorted((tmp_path / "out" / "lab").glob("*__s*/*/args.json")) == runs
+
+
+def test_a_stale_line_of_the_lab_sheet_ends_the_lab_in_one_sentence(capsys):
+    with pytest.raises(SystemExit) as stop:
+        lab.changed_source("maddpg", [("    a line no script has", "anything")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "no longer has this line of the lab sheet" in err

@@ -1,0 +1,144 @@
+"""The lab sheet's trainings (docs/lab.md): each script's short training, a flag of the transformer
+and each code change the sheet asks a student to make, over seeds 1-5, into results/lab.json.
+
+A code change is a list of (the line as the script has it, what the student writes instead),
+applied to a copy of the script in a scratch folder beside copies of the files it imports; the
+repository's files are never touched. A run whose eval.json exists is not run again, so a stopped
+lab resumes where it stopped.
+"""
+
+import concurrent.futures
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+from benchmarking import fail, rows
+from training_run import write_text
+
+SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
+                  " --eval-episodes 50 --no-capture-gif --eval-num-agents").split()
+"""a training of well under a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
+to learn in fewer steps), each script's defaults otherwise (the tests' learning bars run it too)"""
+SHORT_TRAINING_OF = {"graph_transformer_maddpg": ["--batch-size", "64", "--update-every", "10"]}
+"""where a script learns more in that time with smaller, more frequent rounds (the transformer:
+0.45 against 0.06 with SHORT_TRAINING alone, seed 1)"""
+SEEDS = (1, 2, 3, 4, 5)
+IMPORTED = ("env_wargame.py", "training_run.py")
+"""what a script imports from the repository, copied beside a changed script"""
+ATTENTION = "graph_transformer_maddpg"
+EXERCISES = {  # name: (script, flags, code change)
+    **{script: (script, [], []) for script in
+       ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")},
+    "policy_delay_1": (ATTENTION, ["--policy-delay", "1"], []),
+    "eq2_as_printed": (ATTENTION, [], [(
+        '        weights = scores.masked_fill(~in_reach, float("-inf")).softmax(dim=-2)'
+        '  # Eq. (2), over j',
+        '        weights = scores.masked_fill(~in_reach, 0.0)  # Eq. (2) as printed: no exp\n'
+        '        weights = weights / weights.sum(dim=-2, keepdim=True)')]),
+    "no_edge_features": (ATTENTION, [], [(
+        '        e = self.W_e(graph["edges"]).unflatten(-1, heads)  # e_ij: [..., i, j, h, d]',
+        '        e = 0 * self.W_e(graph["edges"]).unflatten(-1, heads)  # no edge features')]),
+    "no_target_networks": ("maddpg", [], [
+        ('                    next_actions, _ = target_actor(batch["next_obs"])'
+         '  # a\'_j = mu\'_j(o\'_j), all j',
+         '                    next_actions, _ = actor(batch["next_obs"])  # the online actor'),
+        ('                    next_q = target_critic(batch["next_critic_obs"], next_actions)'
+         '  # [batch, N]',
+         '                    next_q = critic(batch["next_critic_obs"], next_actions)'
+         '  # the online critic')]),
+}
+"""the sheet's runs: each script's short training, then the exercises that change one thing"""
+
+
+def changed_source(script, change):
+    """The text of <script>.py with the code change made; a line the script no longer has exactly
+    once ends the lab in one sentence (the sheet would have gone stale)."""
+    with open(os.path.join(rows.ROOT, f"{script}.py"), encoding="utf-8") as f:
+        text = f.read()
+    for old, new in change:
+        if text.count(old + "\n") != 1:
+            fail(f"{script}.py no longer has this line of the lab sheet exactly once: "
+                 f"{old.strip()!r}")
+        text = text.replace(old + "\n", new + "\n")
+    return text
+
+
+def command(name, seed="S"):
+    """The exercise's command line, as the sheet prints it."""
+    script, flags, _ = EXERCISES[name]
+    return [f"{script}.py", *SHORT_TRAINING, *SHORT_TRAINING_OF.get(script, []), *flags,
+            "--seed", str(seed)]
+
+
+def train(name, seed, folder):
+    """One short training into `folder`, the script changed where the exercise says so in a
+    scratch folder of its own: (the finished run folder or None, the CPU seconds of its process,
+    its output's end). CPU seconds, not wall: a core's minutes, however many runs share the
+    machine."""
+    script, _, change = EXERCISES[name]
+    with tempfile.TemporaryDirectory(prefix="lab-") as scratch:
+        where = rows.ROOT
+        if change:
+            where = scratch
+            for imported in IMPORTED:
+                shutil.copy(os.path.join(rows.ROOT, imported), scratch)
+            write_text(os.path.join(scratch, f"{script}.py"), changed_source(script, change))
+        with tempfile.TemporaryFile("w+") as log:
+            process = subprocess.Popen([sys.executable, *command(name, seed), "--output-dir",
+                                        os.path.abspath(folder)], cwd=where, stdout=log,
+                                       stderr=subprocess.STDOUT, text=True)
+            _, _, usage = os.wait4(process.pid, 0)
+            process.returncode = 0  # reaped here; rows.finished says whether it finished
+            log.seek(0)
+            return rows.finished(folder), usage.ru_utime + usage.ru_stime, log.read()[-1200:]
+
+
+def lab(output_dir, workers, results_path):
+    """Every run of the sheet not finished in <output_dir>/lab, `workers` side by side; then
+    results/lab.json, once every run has finished."""
+    plan = [(name, seed) for seed in SEEDS for name in EXERCISES]
+    folder = {run: os.path.join(output_dir, "lab", f"{run[0]}__s{run[1]}") for run in plan}
+    timings = os.path.join(output_dir, "lab", "cpu_seconds.json")
+    seconds = read_json(timings) if os.path.isfile(timings) else {}
+    todo = [run for run in plan if not rows.finished(folder[run])]
+    os.makedirs(os.path.dirname(timings), exist_ok=True)
+    try:
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            futures = {pool.submit(train, *run, folder[run]): run for run in todo}
+            for future in concurrent.futures.as_completed(futures):
+                run = futures[future]
+                done, cpu, log = future.result()
+                print(f"{run[0]}, seed {run[1]}: "
+                      + (f"{cpu:.0f} s of CPU" if done else f"failed\n{log}"))
+                if done:
+                    seconds[os.path.basename(folder[run])] = round(cpu, 1)
+                    write_text(timings, json.dumps(seconds, indent=1))
+    except KeyboardInterrupt:  # the runs got the Ctrl-C too, saved their model.pt and stopped
+        print("benchmark.py: the lab stopped by Ctrl-C; the same command goes on from there",
+              file=sys.stderr)
+        return 130
+    unfinished = [run for run in plan if not rows.finished(folder[run])]
+    if unfinished:
+        print(f"{len(unfinished)} runs of the lab did not finish: no {results_path} written")
+        return 1
+    records = {}
+    for name, (script, flags, change) in EXERCISES.items():
+        runs = {seed: read_json(os.path.join(rows.finished(folder[name, seed]), "eval.json"))
+                for seed in SEEDS}
+        records[name] = {
+            "command": " ".join(["python", *command(name)]),
+            "change": [list(pair) for pair in change],
+            "score": {s: round(r["normalized_score"], 3) for s, r in runs.items()},
+            "success": {s: round(r["success_rate"], 2) for s, r in runs.items()},
+            "cpu_seconds": {s: seconds.get(f"{name}__s{s}") for s in SEEDS}}
+    write_text(results_path, json.dumps(records, indent=1) + "\n")
+    print(f"lab records written to {results_path}")
+    return 0
+
+
+def read_json(path):
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
