@@ -224,6 +224,7 @@ def main(argv=None):
     if args.results:
         report.write_results(args, plan, text, memory_text, argv)
         sweep.save_records(args, plan)
+        sweep.save_networks(args, plan)
         print(f"report written to {args.results}")
     return 1 if failed else 0
 

@@ -385,8 +385,8 @@ class TrainingRun:
         self.policy_factory, self.run_dir, self.trained_from = policy_factory, None, args.init_from
         self.done_before, self.rows_before = (0, 0, 0), []  # of the run this one goes on
         self.stop_signals, self.diverged = [], False
-        if args.eval_only:
-            saved = load_checkpoint(args.checkpoint, variant, modules)
+        if args.eval_only:  # the policy is the actor's: a checkpoint of it alone will do
+            saved = load_checkpoint(args.checkpoint, variant, {"actor": modules["actor"]})
             self.trained_from = saved["args"].get("init_from", "")
         elif args.init_from:  # Adam's moments too (a fresh Adam's first steps are lr-sized),
             saved = load_checkpoint(args.init_from, variant, modules)  # with this run's lr

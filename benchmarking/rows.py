@@ -49,6 +49,10 @@ CURRICULUM = ("--max-steps 50 --total-episodes 12000 --noise-start 0.05 --policy
               f" --eval-num-agents 3 9 {' '.join(map(str, FAR_NUM_AGENTS))}").split()
 """a graph row at scale (docs/scale.md): on 6 UAVs from its 3-UAV run, in episodes of 50
 steps, with little noise, the actor stepped every round"""
+TRAINED_NETWORKS = [("MADDPG", 3, 1), ("RMADDPG", 3, 1), ("Graph", 3, 1),
+                    ("GT on critic and actor", 3, 1), ("GT on critic and actor", 6, 1)]
+"""the runs whose actors the report keeps in results/networks/: seed 1 of each script's default
+on 3 UAVs, and the curriculum's 6-UAV network (the lab reads them; --eval-only runs them)"""
 QUICK = ("--no-capture-gif --total-episodes 64 --learning-starts 256 --batch-size 64"
          " --buffer-size 2000 --update-every 50 --eval-episodes 4 --eval-max-steps 20").split()
 """a budget that still makes update rounds, for tests and for a first look at the pipeline"""

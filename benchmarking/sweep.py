@@ -28,12 +28,13 @@ import sys
 import tempfile
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from benchmarking import fail
-from benchmarking.rows import (NOT_TRAINING, VARIANTS, command, curriculum, finished, model_of,
-                               plan_flags, run_folder, run_name, script_path, starts_from,
-                               training_args)
+from benchmarking.rows import (NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command, curriculum,
+                               finished, model_of, plan_flags, run_folder, run_name, script_path,
+                               starts_from, training_args)
 from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
                           write_json, write_text)
 
@@ -159,6 +160,21 @@ def save_records(args, plan):
     lines = [f"{json.dumps(k)}: {strict_json(v)}"  # a run per line: a new run is a one-line diff
              for k, v in sorted(records.items())]
     write_text(path, "{\n" + ",\n".join(lines) + "\n}\n")
+
+
+def save_networks(args, plan):
+    """results/networks/<run name>.pt beside the records, for the runs of TRAINED_NETWORKS in the
+    plan whose model.pt is here: its actor and what --eval-only reads (variant, Args, counts), not
+    the critics and optimizers, a small file to commit (`--eval-only --checkpoint` takes it)."""
+    for p in (p for p in TRAINED_NETWORKS if p in plan):
+        model = model_of(run_folder(args, *p))
+        if not model:
+            continue
+        saved = torch.load(model, map_location="cpu", weights_only=True)
+        slim = {key: saved[key] for key in ("variant", "args", "trained_for", "actor")}
+        path = os.path.join(os.path.dirname(records_path(args)), "networks", f"{run_name(*p)}.pt")
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        write_atomically(path, lambda tmp: torch.save(slim, tmp))
 
 
 def restore_records(args, plan):

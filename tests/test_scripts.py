@@ -436,10 +436,17 @@ def broken(state, case):
     return state
 
 
-@pytest.mark.parametrize("case", ["optimizer groups", "a string for a network", "NaN weights",
-                                  "Adam's moments of another shape", "parameter ids reversed",
-                                  "init_from a tensor", "init_from bytes"])
-@pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
+LOADS = (["--eval-only", "--checkpoint"], ["--init-from"])
+"""the two ways a script reads a checkpoint: --eval-only reads its actor alone"""
+BROKEN = ["optimizer groups", "a string for a network", "NaN weights",
+          "Adam's moments of another shape", "parameter ids reversed", "init_from a tensor",
+          "init_from bytes"]
+READ_TO_TRAIN = {"optimizer groups", "Adam's moments of another shape", "parameter ids reversed"}
+"""what only a training run reads of a checkpoint: its optimizers"""
+
+
+@pytest.mark.parametrize("case, load", [(case, load) for case in BROKEN for load in LOADS
+                                        if load == LOADS[1] or case not in READ_TO_TRAIN])
 def test_a_broken_checkpoint_is_refused_in_one_sentence(case, load, algorithm, trained_run,
                                                         tmp_path, capsys):
     """Before any run folder is made, also where torch would load it and the first step (or the
@@ -453,6 +460,20 @@ def test_a_broken_checkpoint_is_refused_in_one_sentence(case, load, algorithm, t
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert str(tmp_path / "broken.pt") in err and not (tmp_path / "out").exists()
+
+
+def test_eval_only_reads_the_actor_alone(algorithm, trained_run, tmp_path):
+    """--eval-only needs the actor and the Args it was built with (results/networks/ holds such
+    files): a checkpoint of those alone, and one whose optimizers are broken, both evaluate."""
+    state = torch.load(os.path.join(trained_run(algorithm), "model.pt"), weights_only=True)
+    torch.save({k: state[k] for k in ("variant", "args", "trained_for", "actor")},
+               tmp_path / "actor.pt")
+    torch.save(broken(state, "optimizer groups"), tmp_path / "broken.pt")
+    for name in ("actor.pt", "broken.pt"):
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(tmp_path / name),
+                                  "--output-dir", str(tmp_path / name[:-3])) == 0
+        assert read_json(os.path.join(only_run_dir(tmp_path / name[:-3]), "eval.json"))
 
 
 def test_init_from_refuses_another_attention_layout(trained_run, tmp_path, capsys):
@@ -852,7 +873,7 @@ def first_moments(state):
     return next(iter(state["critic_optimizer"]["state"].values()))
 
 
-@pytest.mark.parametrize("case, change, message", [
+OTHER_TENSORS = [  # (case, change, what the sentence says)
     ("a negative step", lambda s: first_moments(s).update(step=torch.tensor(-3.0)),
      "the critic_optimizer in {path} does not fit"),
     ("a step of 2.5", lambda s: first_moments(s).update(step=torch.tensor(2.5)),
@@ -868,8 +889,12 @@ def first_moments(state):
      "{path} holds complex values in its actor"),
     ("a nest 5,000 deep", lambda s: s["actor"].update(deep=functools.reduce(
         lambda nest, _: [nest], range(5000), [])), "{path}"),
-])
-@pytest.mark.parametrize("load", [["--eval-only", "--checkpoint"], ["--init-from"]])
+]
+
+
+@pytest.mark.parametrize("case, change, message, load", [
+    (*each, load) for each in OTHER_TENSORS for load in LOADS
+    if load == LOADS[1] or "optimizer" not in each[2]])  # --eval-only reads no optimizer
 def test_a_checkpoint_of_other_tensors_or_counts_is_refused_in_one_sentence(
         case, change, message, load, trained_run, tmp_path, capsys):
     path = tampered(trained_run, tmp_path, change)
