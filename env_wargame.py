@@ -38,6 +38,9 @@ holds the nearest teammate's distance to that target and how many teammates are
 nearer to it than this UAV (capped at what 3 UAVs can count), as teammates would
 broadcast them: a UAV can tell which targets a teammate is nearer to before it
 arrives there. No UAV is told a target of its own.
+With `k_targets` above 3 a UAV reads its k nearest targets: on 3 UAVs the slots past the third
+are empty, so only a network that reads the slots as a set, attending over those present, can
+use them (the transformer's `--target-tokens`, docs/scale.md).
 With `target_report_every=k` the targets reach the observations only every k
 steps (a reconnaissance update): a UAV must remember them; `info["critic_obs"]`
 is each UAV's observation with its target slots filled at every step, what the
@@ -118,6 +121,8 @@ class WargameEnv:
 
     act_dim = 3
     """per UAV: thrust x, thrust y, climb rate, each in [-1, 1]"""
+    own_dim = 5
+    """the observation's first floats, the UAV's own x, y, z, vx, vy: its target slots follow"""
 
     def __init__(self, num_agents=3, num_radars=None, num_envs=1, max_steps=25, seed=None, *,
                  arena_size=1.0, comm_range=1.0, comm_neighbours=2, sensor_range=1.0,
@@ -190,7 +195,7 @@ class WargameEnv:
         #     teammate's distance to it, teammates nearer to it,] present)
         #     + k teammates (dx, dy, dz, present) + k radars (dx, dy, sees_me, present)
         self.target_slot_dim = 3 + share_covered + 2 * share_target_distances
-        self.obs_dim = 5 + self.target_slot_dim * k_targets + 4 * k_mates + 4 * k_radars
+        self.obs_dim = self.own_dim + self.target_slot_dim * k_targets + 4 * k_mates + 4 * k_radars
         self._agent_index = np.arange(num_agents)
         self._env_grid = np.arange(num_envs)[:, None, None]
         self._agent_grid = np.arange(num_agents)[None, :, None]
@@ -419,7 +424,7 @@ class WargameEnv:
         if self._t % self.target_report_every == 0:
             return full, full
         seen = full.copy()  # no reconnaissance report this step: the target slots are empty
-        seen[..., 5:5 + targets[0, 0].size] = 0.0  # after the own 5: x, y, z, vx, vy
+        seen[..., self.own_dim:self.own_dim + targets[0, 0].size] = 0.0
         return seen, full
 
     def _nearest(self, offsets, dist, valid, k):

@@ -21,7 +21,7 @@ import training_run
 VARIANT = "graph_transformer_maddpg"
 SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs (graph variants)
 NETWORK_ARGS = ("hidden_dim", "graph_taps", "heads", "actor_transformer",
-                "critic_transformer")  # Args that shape the networks
+                "critic_transformer", "target_tokens")  # Args that shape the networks
 
 
 @dataclasses.dataclass
@@ -66,6 +66,9 @@ class Args:
     share_target_distances: bool = False
     """UAVs share their distances to the targets: each target slot also says how near the nearest
     teammate is and how many are nearer (docs/scale.md: it helps the transformer on more UAVs)"""
+    target_slots: int = 3
+    """the nearest targets a UAV reads, a slot each (3: what 3 UAVs have; more only for a network
+    that reads them as a set, the transformer's --target-tokens: docs/scale.md)"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -95,6 +98,9 @@ class Args:
     """attention in the critic (--no-critic-transformer: graph filters, Table 1's "GT on actor")"""
     rnn: bool = True
     """carry the GRU states p_i through the episode (--no-rnn: zero them every step)"""
+    target_tokens: bool = False
+    """read the target slots as tokens, attended over (TargetAttention): one set of weights for any
+    number of them (with --target-slots 6: docs/scale.md)"""
     centralised_gradient: bool = True
     """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)) in one critic call (FACMAC), not Eq. (8)'s N"""
     max_grad_norm: float = 0.5
@@ -179,6 +185,41 @@ class GraphAttention(nn.Module):
         return self.W_o(mixed.flatten(-2)) + self.W_r(nodes)  # Eq. (3), heads concatenated, + skip
 
 
+class TargetAttention(nn.Module):
+    """--target-tokens: each UAV attends over its target slots, Eq. (1)-(3) with UAV i the receiver
+    and the targets t the senders (EPC's entity attention, Long et al. 2020), in each head:
+      q_i = W_q h_i + b_q, k_t = W_k g_t + b_k, v_t = W_v g_t + b_v, e_it = W_e e_it + b_e
+      a_it = softmax_t(q_i.(k_t + e_it) / sqrt(d)), out_i = W^O Concat_h(sum_t a_it (v_t + e_it))
+    + W_r h_i + b_r, then a ReLU; h_i the rest of o_i, g_t the target slot's flags (a nearer
+    teammate covers it, the shared distances), e_it = (dx, dy, distance) from i to t. The softmax
+    runs over the slots that hold a target, however many: one set of weights for any N."""
+
+    def __init__(self, obs_dim, slot_dim, num_slots, out_dim, heads):
+        super().__init__()
+        self.heads, self.dim, self.slot_dim = heads, max(1, out_dim // heads), slot_dim
+        self.rest_dim, width = obs_dim - slot_dim * num_slots, heads * self.dim
+        self.W_q, self.W_r = nn.Linear(self.rest_dim, width), nn.Linear(self.rest_dim, out_dim)
+        self.W_kv = nn.Linear(slot_dim - 3, 2 * width)  # the flags: a slot less dx, dy, present
+        self.W_e, self.W_o = nn.Linear(3, width), nn.Linear(width, out_dim)
+
+    def forward(self, obs):
+        """obs [..., N, obs_dim], its target slots after the own floats -> [..., N, out]."""
+        heads, own = (self.heads, self.dim), env_wargame.WargameEnv.own_dim
+        end = own + obs.shape[-1] - self.rest_dim  # where the target slots end: any N
+        rest = torch.cat([obs[..., :own], obs[..., end:]], dim=-1)  # h_i
+        slots = obs[..., own:end].unflatten(-1, (-1, self.slot_dim))  # [..., N, T, slot]
+        offsets, present = slots[..., :2], slots[..., -1:] > 0
+        edges = torch.cat([offsets, offsets.norm(dim=-1, keepdim=True)], dim=-1)  # e_it
+        q = self.W_q(rest).unflatten(-1, heads)[..., None, :, :]  # [..., N, 1, h, d]
+        k, v = self.W_kv(slots[..., 2:-1]).unflatten(-1, (2, *heads)).unbind(-3)  # [.., T, h, d]
+        e = self.W_e(edges).unflatten(-1, heads)
+        scores = (q * (k + e)).sum(-1) / self.dim**0.5  # [..., N, T, h]
+        # no target reported (the memory world): every weight 0, not the NaN of an empty softmax
+        weights = scores.masked_fill(~present, torch.finfo(scores.dtype).min).softmax(dim=-2)
+        mixed = (weights[..., None] * present[..., None] * (v + e)).sum(dim=-3)  # [.., N, h, d]
+        return torch.relu(self.W_o(mixed.flatten(-2)) + self.W_r(rest))
+
+
 class NodeGRU(nn.GRUCell):
     """Eq. (5), p_{t+1} = RNN(h_t, p_t), as one GRU cell shared by all UAVs (nn.GRUCell's gates,
     rmaddpg.py writes them out): the paper's features h_t (torch's input x) and state p_t (torch's
@@ -214,15 +255,18 @@ class Actor(nn.Module):
     the comm graph with attention (one hop a layer), 2(K-1) with graph filters of K taps."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
-                 carry_state=True):
+                 carry_state=True, tokens=None):
         super().__init__()
-        self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
+        self.read_targets = tokens and TargetAttention(obs_dim, *tokens, hidden_dim, heads)
+        in_dim = hidden_dim if tokens else obs_dim
+        self.embed = graph_layer(transformer, in_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
         self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, act_dim)
 
     def forward(self, obs, comm_graph, h):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
+        obs = self.read_targets(obs) if self.read_targets else obs  # [batch, N, hidden]
         hidden = torch.relu(self.embed(obs, comm_graph))
         features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
         # Eq. (5) after the graph layers, not before them as in the paper: the state carries what
@@ -236,9 +280,11 @@ class Critic(nn.Module):
     """Q_i(o_1..o_N, p_i, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
-                 carry_state=True):
+                 carry_state=True, tokens=None):
         super().__init__()
-        self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
+        self.read_targets = tokens and TargetAttention(obs_dim, *tokens, hidden_dim, heads)
+        in_dim = hidden_dim if tokens else obs_dim
+        self.embed = graph_layer(transformer, in_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
         self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, 1)
@@ -267,6 +313,7 @@ class Critic(nn.Module):
         n = obs.shape[-2]
         complete = ~torch.eye(n, dtype=torch.bool, device=obs.device)
         graph = make_graph(complete.expand(*obs.shape[:-1], n), positions, obs.device)
+        obs = self.read_targets(obs) if self.read_targets else obs  # [..., N, hidden]
         nodes = torch.cat([obs, actions], dim=-1)
         return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
 
@@ -300,13 +347,17 @@ if __name__ == "__main__":
                                  seed=args.seed, reward=args.reward,
                                  share_covered=args.share_covered,
                                  share_target_distances=args.share_target_distances,
+                                 k_targets=args.target_slots,
                                  target_report_every=args.target_report_every)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers
     sizes = (obs_dim, act_dim, args.hidden_dim, args.graph_taps, args.heads)
-    actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn).to(device)
-    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn).to(device)
+    tokens = (env.target_slot_dim, env.k_targets) if args.target_tokens else None  # width, count
+    actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn,
+                  tokens=tokens).to(device)
+    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn,
+                    tokens=tokens).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)

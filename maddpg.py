@@ -62,6 +62,9 @@ class Args:
     share_target_distances: bool = False
     """UAVs share their distances to the targets: each target slot also says how near the nearest
     teammate is and how many are nearer (docs/scale.md: it helps the transformer on more UAVs)"""
+    target_slots: int = 3
+    """the nearest targets a UAV reads, a slot each (3: what 3 UAVs have; more only for a network
+    that reads them as a set, the transformer's --target-tokens: docs/scale.md)"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -166,6 +169,7 @@ if __name__ == "__main__":
                                  seed=args.seed, reward=args.reward,
                                  share_covered=args.share_covered,
                                  share_target_distances=args.share_target_distances,
+                                 k_targets=args.target_slots,
                                  target_report_every=args.target_report_every)
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 

@@ -36,9 +36,13 @@ RUN_FIELDS = ("exp_name", "output_dir", "eval_only", "checkpoint", "init_from")
 """the Args that say what a command does and where it writes, not what was trained: a checkpoint's
 values of these are never taken"""
 WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False,
-                            "share_target_distances": False, "target_report_every": 1}
+                            "share_target_distances": False, "target_slots": 3,
+                            "target_report_every": 1}
 """the world's Args, at the values a checkpoint written before these fields existed trained with"""
+WORLD_ARGUMENT = {"target_slots": "k_targets"}
+"""the world's Args that env_wargame.WargameEnv calls otherwise"""
 LIMITS = {"hidden_dim": 512, "heads": 64, "graph_taps": 16, "num_agents": env_wargame.MAX_AGENTS,
+          "target_slots": env_wargame.MAX_AGENTS,
           "max_steps": env_wargame.MAX_STEPS, "eval_max_steps": env_wargame.MAX_STEPS,
           "threads": 4 * (os.cpu_count() or 1)}
 """the largest value of each of these Args: at the limits every script's networks with their
@@ -607,7 +611,8 @@ def evaluate(run_dir, policy_factory, args, variant, trained_from="", stop=None)
     training N. trained_from: the checkpoint the model trained on from, a chain to trace. stop():
     True once the evaluation is to end, which it then does by KeyboardInterrupt at the next step
     or picture."""
-    results, world = {}, {name: getattr(args, name) for name in WORLD_BEFORE_ITS_OPTIONS}
+    results, world = {}, {WORLD_ARGUMENT.get(name, name): getattr(args, name)
+                          for name in WORLD_BEFORE_ITS_OPTIONS}
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,

@@ -95,12 +95,18 @@ NOT_TRAINING = {*training_run.RUN_FIELDS, "seed", "num_agents", "threads", "cuda
 writes, or how it ran (threads, device, GIF): the rest define what it trained"""
 
 
+HASHED_WITHOUT = {"target_slots": 3, "target_tokens": False}
+"""Args added since run folders were first named by a hash, at the value that trains what the runs
+before them trained: left out of the hash at that value, so that those runs keep their folders"""
+
+
 def defining_args(args, variant, num_agents, seed):
     """What a run of the plan trains with: its row's Args with the plan's flags as the script reads
     them today, less NOT_TRAINING; and for a stage at scale, the folder of the 3-UAV run it starts
     from."""
     today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
-    defining = {k: v for k, v in today.items() if k not in NOT_TRAINING}
+    defining = {k: v for k, v in today.items() if k not in NOT_TRAINING
+                and not (k in HASHED_WITHOUT and v == HASHED_WITHOUT[k])}
     if num_agents != 3 and curriculum(variant):
         defining["starts_from"] = os.path.basename(run_folder(args, variant, 3, seed))
     return defining

@@ -653,3 +653,24 @@ def test_share_target_distances_says_how_near_the_nearest_teammate_is_and_how_ma
         assert slots[e, i, k, 3] == pytest.approx(min(others), abs=1e-5)
         assert slots[e, i, k, 4] == pytest.approx(min(nearer, env.k_mates) / env.k_mates)
     assert (slots[..., 4] == 1).any() and (slots[..., 4] == 0).any()
+
+
+def test_more_target_slots_hold_the_nearest_targets_and_are_empty_where_there_are_fewer():
+    """k_targets=6 (--target-slots 6): on 3 UAVs the first 3 slots are the default observation's
+    and the others empty (present 0); on 9 UAVs all 6 hold targets, each once, the nearest ones
+    (the default world lists the targets a nearer teammate covers last)."""
+    world = {"num_envs": 4, "seed": 3, "share_target_distances": True}
+    default, six = WargameEnv(3, **world), WargameEnv(3, k_targets=6, **world)
+    (obs, _), (wide, _) = default.reset(), six.reset()
+    width = six.target_slot_dim
+    slots = wide[..., 5:5 + 6 * width].reshape(4, 3, 6, width)
+    assert (slots[..., :3, :].reshape(4, 3, -1) == obs[..., 5:5 + 3 * width]).all()
+    assert (slots[..., 3:, :] == 0).all()
+    assert (wide[..., 5 + 6 * width:] == obs[..., 5 + 3 * width:]).all()  # teammates, radars
+    env = WargameEnv(9, k_targets=6, num_envs=4, seed=3, share_covered=False)
+    obs, _ = env.reset()
+    slots = obs[..., 5:5 + 6 * env.target_slot_dim].reshape(4, 9, 6, env.target_slot_dim)
+    gaps = np.linalg.norm(env.targets[:, None] - env.xy[:, :, None], axis=-1)  # [E, uav, target]
+    nearest = np.sort(gaps, axis=-1)[..., :6]
+    assert np.allclose(np.linalg.norm(slots[..., :2], axis=-1), nearest, atol=1e-5)
+    assert (slots[..., -1] == 1).all()
