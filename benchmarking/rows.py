@@ -95,9 +95,10 @@ NOT_TRAINING = {*training_run.RUN_FIELDS, "seed", "num_agents", "threads", "cuda
 writes, or how it ran (threads, device, GIF): the rest define what it trained"""
 
 
-HASHED_WITHOUT = {"target_slots": 3, "target_tokens": False}
-"""Args added since run folders were first named by a hash, at the value that trains what the runs
-before them trained: left out of the hash at that value, so that those runs keep their folders"""
+ADDED_SINCE = {"target_slots": 3, "target_tokens": False}
+"""Args added since the records began, at the value that trains what the runs before them trained:
+a record without one trained with that value, and a run folder's hash leaves it out there, so
+that those runs keep their folders and their records"""
 
 
 def defining_args(args, variant, num_agents, seed):
@@ -106,7 +107,7 @@ def defining_args(args, variant, num_agents, seed):
     from."""
     today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
     defining = {k: v for k, v in today.items() if k not in NOT_TRAINING
-                and not (k in HASHED_WITHOUT and v == HASHED_WITHOUT[k])}
+                and not (k in ADDED_SINCE and v == ADDED_SINCE[k])}
     if num_agents != 3 and curriculum(variant):
         defining["starts_from"] = os.path.basename(run_folder(args, variant, 3, seed))
     return defining

@@ -32,9 +32,9 @@ import torch
 from tqdm import tqdm
 
 from benchmarking import fail
-from benchmarking.rows import (NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command, curriculum,
-                               finished, model_of, plan_flags, run_folder, run_name, script_path,
-                               starts_from, training_args)
+from benchmarking.rows import (ADDED_SINCE, NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command,
+                               curriculum, finished, model_of, plan_flags, run_folder, run_name,
+                               script_path, starts_from, training_args)
 from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
                           write_json, write_text)
 
@@ -224,7 +224,7 @@ def trained_apart(args, recorded, variant, num_agents, seed):
     older than a world option: the world before it), runs again; so does a run at scale that
     started from another 3-UAV run than its seed's finished one. Only what says which run it is
     (its seed, N, where it writes) and how it ran (threads, device, GIF) is not compared."""
-    recorded = WORLD_BEFORE_ITS_OPTIONS | recorded
+    recorded = WORLD_BEFORE_ITS_OPTIONS | ADDED_SINCE | recorded
     today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
     apart = [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
              for k, v in today.items() if k not in NOT_TRAINING and recorded.get(k) != v]

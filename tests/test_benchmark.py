@@ -356,6 +356,21 @@ def test_a_run_at_scale_is_compared_with_its_run_of_the_plan_and_its_3_uav_run(q
         f"init_from {other} against {os.path.join(three, 'model.pt')}"]
 
 
+def test_a_record_older_than_the_args_added_since_is_todays(quick):
+    """A record without the Args added since the records began (rows.ADDED_SINCE: the target
+    tokens' options) trained with their old values: it is today's, another value is not, and a
+    run folder's hash leaves them out at those values."""
+    out, _, _ = quick
+    args = benchmark.parse_args(["--quick", "--output-dir", str(out)])
+    row = "GT on critic and actor"
+    today = rows.training_args(row, tuple(rows.plan_flags(args, row, 3)))
+    before = {k: v for k, v in today.items() if k not in rows.ADDED_SINCE}
+    assert sweep.trained_apart(args, before, row, 3, 1) == []
+    assert sweep.trained_apart(args, before | {"target_slots": 6}, row, 3, 1) == [
+        "target_slots 6 against 3"]
+    assert not rows.ADDED_SINCE.keys() & rows.defining_args(args, row, 3, 1).keys()
+
+
 def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
     """One bad line of results/runs.json (a merge gone wrong, a truncated copy): the sweep says
     which line, counts that run as not recorded, runs it, and writes the records whole again."""
