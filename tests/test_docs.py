@@ -14,7 +14,7 @@ import pytest
 
 import benchmark
 import env_wargame
-from benchmarking import memory, planners, rows, sweep, tables
+from benchmarking import lab, memory, planners, rows, sweep, tables
 from conftest import ROOT, changed_lines
 
 OLDER_BUDGETS = "of the budgets before today's"
@@ -118,45 +118,117 @@ def planner_probe_answer():
             for name, cell in cells(planner_probe().splitlines()).items()]
 
 
-TRAINED_ROWS = {  # the exercises that train: each one's rows, by the label its answer gives
-    5: {"`--no-rnn`": "GT script, no RNN", "the main command": "GT on critic and actor"},
-    6: {"MADDPG": "MADDPG, memory world", "R-MADDPG": "RMADDPG, memory world"},
-    7: {"the main command": "GT on critic and actor",
-        "graph filters in its script": "GT script, graph filters", "graph_maddpg.py": "Graph"},
-}
+MEMORY_ROWS = {"R-MADDPG against MADDPG": ("RMADDPG", "MADDPG"),
+               "the main command against `--no-rnn`": ("GT on critic and actor",
+                                                       "GT script, no RNN")}
+"""the record rows the lab's exercise 6 reads, each pair with memory first, by its label"""
+TRAINED_ROWS = {row for pair in MEMORY_ROWS.values() for world in ("", ", memory world")
+                for row in (pair[0] + world, pair[1] + world)}
+"""the rows whose records on 3 UAVs the lab's answers read"""
 
-def seeds_lines(number):
-    return [f"{label}: {seeds_line(row)}" for label, row in TRAINED_ROWS[number].items()]
+
+@functools.cache
+def lab_records():
+    with open(ROOT / "results" / "lab.json") as f:
+        return json.load(f)
+
+
+def lab_range(name):
+    """An exercise's short training over seeds 1-5, as the answers give it: `score 0.157 to
+    0.245 (mean 0.194), success 0.00 to 0.04`."""
+    found = lab_records()[name]
+    scores, successes = found["score"].values(), found["success"].values()
+    return (f"score {min(scores):.3f} to {max(scores):.3f} (mean "
+            f"{sum(scores) / len(scores):.3f}), success {min(successes):.2f} to "
+            f"{max(successes):.2f}")
+
+
+def lab_lines(*names):
+    return [f"{LAB_LABELS[name]}: {lab_range(name)}" for name in names]
+
+
+def lab_change(name, unchanged):
+    """A change's answer: its range, the unchanged script's, and on how many seeds it scored
+    above the unchanged script's run of the same seed."""
+    scores, base = lab_records()[name]["score"], lab_records()[unchanged]["score"]
+    above = sum(scores[seed] > base[seed] for seed in scores)
+    return [*lab_lines(name, unchanged), f"above it on {above} of the 5 seeds"]
+
+
+LAB_LABELS = {"maddpg": "maddpg.py", "rmaddpg": "rmaddpg.py", "graph_maddpg": "graph_maddpg.py",
+              "graph_transformer_maddpg": "graph_transformer_maddpg.py",
+              "eq2_as_printed": "Eq. (2) as printed", "no_edge_features": "without edge features",
+              "no_target_networks": "without target networks", "policy_delay_1": "every round"}
+
+
+def networks_answer():
+    main, stage = (records()[rows.run_name(*run)]["eval"]["by_num_agents"]
+                   for run in rows.TRAINED_NETWORKS[3:])
+    return [f"success {main[n]['success_rate']:.2f} on {n} UAVs" for n in ("6", "9")] + [
+        f"success {stage[n]['success_rate']:.2f} on {n}" for n in ("9", "12", "20")]
+
+
+def memory_answer():
+    return [f"{label}, {world}: {seeds_line(row + suffix)} against {seeds_line(twin + suffix)}"
+            for label, (row, twin) in MEMORY_ROWS.items()
+            for world, suffix in (("the default world", ""), ("reported every 25 steps",
+                                                              ", memory world"))]
 
 
 ANSWERS = {
     1: lambda: [f"`diff {a}.py {b}.py`: {changed_lines(a, b)} changed lines" for a, b in DIFFS],
     2: baselines_answer,
-    3: memory_probe_answer,
-    4: planner_probe_answer,
-    5: lambda: seeds_lines(5),
-    6: lambda: seeds_lines(6),
-    7: lambda: [f"{label}: success {per_seed(row, 'success_rate', 2, 6)} on 6 UAVs and "
-                f"{per_seed(row, 'success_rate', 2, 9)} on 9"
-                for label, row in TRAINED_ROWS[7].items()],
+    3: lambda: lab_lines("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg"),
+    4: networks_answer,
+    5: memory_probe_answer,
+    6: memory_answer,
+    7: lambda: lab_change("eq2_as_printed", "graph_transformer_maddpg"),
+    8: lambda: lab_change("no_edge_features", "graph_transformer_maddpg"),
+    9: lambda: lab_change("no_target_networks", "maddpg"),
+    10: lambda: lab_change("policy_delay_1", "graph_transformer_maddpg"),
 }
-"""docs/exercises.md's measured answers, each exercise's, read from where the exercise says"""
+"""docs/lab-answers.md's measured answers, each exercise's, read from where the exercise says"""
+
+
+def sections(name):
+    """A lab page's exercises {number: (title, text)}."""
+    found = re.findall(r"\n## (\d+)\. (.*?)\n(.*?)(?=\n## |\Z)", page(name), re.S)
+    return {int(number): (title, text) for number, title, text in found}
 
 
 def exercises():
-    """docs/exercises.md's exercises by number: their "**Measured.**" paragraphs."""
-    found = re.findall(r"\n## (\d+)\. .*?\*\*Measured\.\*\*(.*?)(?=\n\n|\Z)",
-                       page("docs/exercises.md"), re.S)
-    return {int(number): " ".join(text.split()) for number, text in found}
+    """docs/lab-answers.md's exercises by number: their "**Measured.**" paragraphs."""
+    return {number: " ".join(text.split("**Measured.**", 1)[1].split("\n\n")[0].split())
+            for number, (_, text) in sections("docs/lab-answers.md").items()}
 
 
-def test_the_lab_sheet_has_six_to_eight_exercises_each_with_a_command_and_its_answer():
-    sheet = page("docs/exercises.md")
-    numbers = [int(n) for n in re.findall(r"\n## (\d+)\. ", sheet)]
-    assert 6 <= len(numbers) <= 8 and numbers == list(range(1, len(numbers) + 1))
-    assert sorted(exercises()) == numbers == sorted(ANSWERS)
-    for section in re.split(r"\n## \d+\. ", sheet)[1:]:
-        assert "```bash\n" in section and "**Question.**" in section
+def test_the_lab_sheet_and_its_answers_have_the_same_exercises_within_a_period():
+    """docs/lab.md gives each exercise its minutes (90 in all, at most), a command, what to read
+    and the question; docs/lab-answers.md has the same exercises, each with its answer."""
+    sheet, key = sections("docs/lab.md"), sections("docs/lab-answers.md")
+    assert sorted(sheet) == list(range(1, len(sheet) + 1)) == sorted(ANSWERS)
+    assert [title for title, _ in sheet.values()] == [title for title, _ in key.values()]
+    minutes = [int(re.search(r"\((\d+) minutes\)$", title).group(1)) for title, _ in
+               sheet.values()]
+    assert sum(minutes) <= 90
+    for title, text in sheet.values():
+        assert "```" in text and "**Read.**" in text and "**Question.**" in text, title
+        assert "**Measured.**" not in text, title
+    assert "## Objectives" in page("docs/lab.md") and sorted(exercises()) == sorted(ANSWERS)
+
+
+def test_the_lab_sheet_shows_each_change_and_command_of_the_labs_runs():
+    """Each code change of benchmarking/lab.py is on the sheet line for line, old and new, and
+    each old line is in its script exactly once (so the sheet has not gone stale); the sheet's
+    commands of exercises 3 and 10 are the lab's."""
+    sheet = page("docs/lab.md")
+    for name, (script, _, change) in lab.EXERCISES.items():
+        lab.changed_source(script, change)  # ends the test in one sentence when stale
+        for old, new in change:
+            assert all(line.strip() in sheet for line in (old + "\n" + new).splitlines()), name
+    flat = " ".join(sheet.replace("\\\n", " ").split())
+    for name in ("maddpg", "policy_delay_1"):
+        assert lab_records()[name]["command"] in flat, name
 
 
 def minutes_in_all(recorded):
@@ -164,12 +236,20 @@ def minutes_in_all(recorded):
     return (recorded["finished_at"] - int(recorded["folder"].rsplit("__", 1)[1])) / 60
 
 
-def test_the_lab_sheet_gives_the_minutes_its_trained_runs_took():
-    runs = [record(row, seed) for rows_of in TRAINED_ROWS.values() for row in rows_of.values()
-            for seed in (1, 2, 3)]
-    minutes = [minutes_in_all(r) for r in runs]
-    said = " ".join(page("docs/exercises.md").split("\n## 1. ", 1)[0].split())
-    assert f"5-7 train, {min(minutes):.0f} to {max(minutes):.0f} minutes a run on one core" in said
+def test_the_lab_records_are_the_labs_runs_today():
+    """results/lab.json holds every exercise of benchmarking/lab.py, seeds 1-5, with the command
+    and the change it ran, and the seconds of each run."""
+    assert list(lab_records()) == list(lab.EXERCISES)
+    for name, found in lab_records().items():
+        assert found["command"] == " ".join(["python", *lab.command(name)]), name
+        assert found["change"] == [list(pair) for pair in lab.EXERCISES[name][2]], name
+        assert list(found["score"]) == list(found["cpu_seconds"]) == [str(s) for s in lab.SEEDS]
+
+
+def test_the_lab_answers_give_the_seconds_of_its_runs():
+    seconds = [s for found in lab_records().values() for s in found["cpu_seconds"].values()]
+    said = " ".join(page("docs/lab-answers.md").split("\n## 1. ", 1)[0].split())
+    assert f"{min(seconds):.0f} to {max(seconds):.0f} s a run" in said
 
 
 @pytest.mark.parametrize("number", sorted(ANSWERS))
@@ -300,7 +380,6 @@ def test_the_pages_say_the_records_are_of_older_budgets_exactly_while_they_are(t
     args, plan = readme_sweep(tmp_path)
     recorded = [p for p in plan if rows.run_name(*p) in records()]
     apart = [p for p in recorded if not rows.finished(rows.run_folder(args, *p))]
-    read = {row for rows_read in TRAINED_ROWS.values() for row in rows_read.values()}
-    on_the_sheet = [p for p in apart if p[1] == 3 and p[0] in read]
-    for name, older in (("README.md", apart), ("docs/exercises.md", on_the_sheet)):
+    on_the_sheet = [p for p in apart if p[1] == 3 and p[0] in TRAINED_ROWS]
+    for name, older in (("README.md", apart), ("docs/lab-answers.md", on_the_sheet)):
         assert (OLDER_BUDGETS in " ".join(page(name).split())) == bool(older), (name, older[:3])
