@@ -23,8 +23,7 @@ SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 2
 """a training of well under a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
 to learn in fewer steps), each script's defaults otherwise (the tests' learning bars run it too)"""
 SHORT_TRAINING_OF = {"graph_transformer_maddpg": ["--batch-size", "64", "--update-every", "10"]}
-"""where a script learns more in that time with smaller, more frequent rounds (the transformer:
-0.45 against 0.06 with SHORT_TRAINING alone, seed 1)"""
+"""where a script learns more in that time with smaller, more frequent rounds (the transformer)"""
 SEEDS = (1, 2, 3, 4, 5)
 IMPORTED = ("env_wargame.py", "training_run.py")
 """what a script imports from the repository, copied beside a changed script"""

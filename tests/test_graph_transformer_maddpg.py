@@ -176,8 +176,9 @@ def test_ablation_flags_build_the_row_they_name_and_train(flag, filter_in, carry
 
 
 def test_short_training_beats_random_clearly(short_trainings):
-    """conftest's SHORT_TRAINING (with its rounds of 64 transitions every 10 env steps) must clear
-    random (0) and standing still (0.03) by far; it scores 0.45 on this repo's machine."""
+    """SHORT_TRAINING (seed 1, with its rounds of 64 transitions every 10 env steps) must clear
+    random (0) and standing still (0.03) by far: its scores on seeds 1-5 here are
+    results/lab.json's (docs/lab-answers.md, exercise 3)."""
     assert short_training_score(short_trainings, "graph_transformer_maddpg") > 0.2
 
 

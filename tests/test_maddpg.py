@@ -80,8 +80,8 @@ def test_zero_shot_flag_is_refused(tmp_path, capsys):
 
 
 def test_short_training_beats_random_clearly(short_trainings):
-    """SHORT_TRAINING must clear random (0) and standing still (0.03) by far; it scores 0.17 on
-    this repo's machine (seeds 2 and 3: 0.21 and 0.25, so another CPU's floats land near there)."""
+    """SHORT_TRAINING (seed 1) must clear random (0) and standing still (0.03) by far: its scores
+    on seeds 1-5 here are results/lab.json's (docs/lab-answers.md, exercise 3)."""
     assert short_training_score(short_trainings, "maddpg") > 0.1
 
 

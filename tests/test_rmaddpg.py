@@ -114,6 +114,6 @@ def test_the_ablation_flag_zeroes_the_state_of_the_trained_actors(tmp_path):
 
 
 def test_short_training_beats_random_clearly(short_trainings):
-    """conftest's SHORT_TRAINING must clear random (0) and standing still (0.03) by far; it scores
-    0.16 on this repo's machine."""
+    """SHORT_TRAINING (seed 1) must clear random (0) and standing still (0.03) by far: its scores
+    on seeds 1-5 here are results/lab.json's (docs/lab-answers.md, exercise 3)."""
     assert short_training_score(short_trainings, "rmaddpg") > 0.08
