@@ -124,7 +124,7 @@ def lab(output_dir, workers, results_path):
         print(f"{len(unfinished)} runs of the lab did not finish: no {results_path} written")
         return 1
     records = {}
-    for name, (script, flags, change) in EXERCISES.items():
+    for name, (_, _, change) in EXERCISES.items():
         runs = {seed: read_json(os.path.join(rows.finished(folder[name, seed]), "eval.json"))
                 for seed in SEEDS}
         records[name] = {
