@@ -35,8 +35,8 @@ from benchmarking import fail
 from benchmarking.rows import (ADDED_SINCE, NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command,
                                curriculum, finished, model_of, plan_flags, run_folder, run_name,
                                script_path, starts_from, training_args)
-from training_run import (WORLD_BEFORE_ITS_OPTIONS, strict_json, write_atomically,
-                          write_json, write_text)
+from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json,
+                          write_atomically, write_json, write_text)
 
 RUNNING = "running.pid"
 """a run's marker while its process lives: `host pid`, so that a second sweep leaves it alone; a
@@ -165,13 +165,16 @@ def save_records(args, plan):
 def save_networks(args, plan):
     """results/networks/<run name>.pt beside the records, for the runs of TRAINED_NETWORKS in the
     plan whose model.pt is here: its actor and what --eval-only reads (variant, Args, counts), not
-    the critics and optimizers, a small file to commit (`--eval-only --checkpoint` takes it)."""
+    the critics and optimizers, nor the Args that name paths, a small file to commit
+    (`--eval-only --checkpoint` takes it)."""
     for p in (p for p in TRAINED_NETWORKS if p in plan):
         model = model_of(run_folder(args, *p))
         if not model:
             continue
         saved = torch.load(model, map_location="cpu", weights_only=True)
-        slim = {key: saved[key] for key in ("variant", "args", "trained_for", "actor")}
+        slim = {key: saved[key] for key in ("variant", "trained_for", "actor")}
+        # where the run wrote and what it started from are no Args of the file: no path in it
+        slim["args"] = {k: v for k, v in saved["args"].items() if k not in RUN_FIELDS}
         path = os.path.join(os.path.dirname(records_path(args)), "networks", f"{run_name(*p)}.pt")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         write_atomically(path, lambda tmp: torch.save(slim, tmp))

@@ -32,6 +32,7 @@ def test_each_trained_network_holds_its_actor_and_args_only():
     for run in rows.TRAINED_NETWORKS:
         saved = torch.load(network(run), map_location="cpu", weights_only=True)
         assert set(saved) == {"variant", "args", "trained_for", "actor"}, run
+        assert not set(saved["args"]) & set(training_run.RUN_FIELDS), run  # no path in it
         assert saved["variant"] == rows.VARIANTS[run[0]][0]
         recorded = records[rows.run_name(*run)]["args"]
         fields = [k for k in recorded if k not in training_run.RUN_FIELDS]
