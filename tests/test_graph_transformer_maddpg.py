@@ -184,18 +184,19 @@ def test_short_training_beats_random_clearly(short_trainings):
 
 def target_slots(batch, n, seed=0):
     """Observations of n UAVs with 6 target slots (share_covered's width: dx, dy, taken, present),
-    their info, and the slot width and count that the networks are built with."""
+    and the slot width and count that the networks are built with."""
     world = WargameEnv(n, num_envs=batch, seed=seed, k_targets=6)
-    obs, info = world.reset()
-    return torch.as_tensor(obs), info, (world.target_slot_dim, world.k_targets)
+    obs, _ = world.reset()
+    return torch.as_tensor(obs), (world.target_slot_dim, world.k_targets)
 
 
 def test_target_attention_reads_a_set_of_any_size_and_nothing_when_none_is_reported():
     """--target-tokens: the reader's output does not change when the targets are listed in another
     order, nor when empty slots (present 0) are added; with no target reported (the memory
-    world's steps between reports) it and its gradients are finite."""
+    world's steps between reports) every weight is 0, so it reads the rest of o_i alone, and its
+    gradients are finite."""
     torch.manual_seed(0)
-    obs, _, (width, count) = target_slots(4, 6)
+    obs, (width, count) = target_slots(4, 6)
     reader = gt["TargetAttention"](obs.shape[-1], width, count, HIDDEN, HEADS)
     out = reader(obs)
     slots = obs[..., 5:5 + width * count].unflatten(-1, (count, width))
@@ -207,19 +208,25 @@ def test_target_attention_reads_a_set_of_any_size_and_nothing_when_none_is_repor
         assert torch.allclose(reader(obs_other), out, atol=1e-5)
     blank = torch.cat([obs[..., :5], torch.zeros_like(slots).flatten(-2), rest[..., 5:]], dim=-1)
     blank.requires_grad_(True)
+    alone = torch.relu(reader.W_o.bias + reader.W_r(rest))  # sum_t a_it (v_t + e_it) = 0
+    assert torch.allclose(reader(blank), alone, atol=1e-6)
     reader(blank).sum().backward()
     assert torch.isfinite(blank.grad).all()
     assert all(torch.isfinite(p.grad).all() for p in reader.parameters())
 
 
 def test_target_tokens_train_on_3_uavs_and_act_on_20(tmp_path):
-    """One network for any N: a TINY run with --target-tokens builds readers in both networks and
-    its evaluation on 6 and 20 UAVs runs, the same network."""
+    """One network for any N: a TINY run with --target-tokens builds readers in both networks,
+    trains them (the actor's reader has moved away from its target copy) and its evaluation on 6
+    and 20 UAVs runs, the same network."""
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         run = run_for_globals("graph_transformer_maddpg", *TINY, "--target-slots", "6",
                               "--target-tokens", "--eval-num-agents", "6", "20",
                               "--output-dir", str(tmp_path))
     assert all(isinstance(run[n].read_targets, run["TargetAttention"]) for n in ("actor", "critic"))
+    for name in ("actor", "critic"):
+        trained, target = (run[net].read_targets.W_q.weight for net in (name, f"target_{name}"))
+        assert not torch.equal(trained, target), name
     evaluation = read_json(os.path.join(only_run_dir(tmp_path), "eval.json"))
     assert set(evaluation["by_num_agents"]) == {"6", "20"}
     assert gt["Actor"](*SIZES).read_targets is None and gt["Critic"](*SIZES).read_targets is None
