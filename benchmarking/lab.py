@@ -16,6 +16,7 @@ import sys
 import tempfile
 
 from benchmarking import fail, rows
+from benchmarking.sweep import read_json
 from training_run import write_text
 
 SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
@@ -136,8 +137,3 @@ def lab(output_dir, workers, results_path):
     write_text(results_path, json.dumps(records, indent=1) + "\n")
     print(f"lab records written to {results_path}")
     return 0
-
-
-def read_json(path):
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
