@@ -14,7 +14,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --update-cost --num-agents 3 6 9    # an update round's cost, no training
     python benchmark.py --memory-probe                 # what a policy without memory can do
     python benchmark.py --planner-probe                # how fast each way of picking targets is
-    python benchmark.py --lab                          # the lab sheet's short runs, seeds 1-5
+    python benchmark.py --lab --results RESULTS.md     # the lab sheet's runs: results/lab.json
 
 At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
@@ -61,10 +61,11 @@ MODES = {
                        "the optimal matching, a greedy central planner or a local rule, and print "
                        "the table",
     "--lab": "the lab sheet's short trainings (docs/lab.md), each exercise on seeds 1-5, then "
-             "results/lab.json"}
+             "lab.json in --output-dir, or in the results/ folder beside --results (its report "
+             "is not written)"}
 """benchmark.py's modes besides the sweep, one at a time"""
 PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set(),
-          "lab": {"workers", "output_dir"}}
+          "lab": {"workers", "output_dir", "results"}}
 """the modes that run no row of the plan, and the flags each reads"""
 
 
@@ -130,8 +131,9 @@ def parse_args(argv):
 
 
 def writable_folder(path):
-    """--output-dir names a folder, or one this process can make (the nearest folder above it that
-    exists is a writable folder), or the sweep stops here with one sentence."""
+    """--output-dir names a folder, or one this process can make (a scratch folder can be made in
+    the nearest folder above it that exists), whose runs/ and lab/ are folders or not there yet, or
+    the sweep stops here with one sentence."""
     if not path:
         fail("--output-dir is empty: give a folder for the runs, e.g. benchmark")
     if os.path.islink(path) and not os.path.exists(path):
@@ -145,6 +147,18 @@ def writable_folder(path):
         fail(f"--output-dir {path} cannot be made: {above} is a file")
     if not os.access(above, os.W_OK | os.X_OK):
         fail(f"--output-dir {path} cannot be written: permission denied in {above}")
+    try:  # a folder that can be made here (os.access says yes for root, even in /proc)
+        tempfile.TemporaryDirectory(dir=above).cleanup()
+    except OSError as error:
+        fail(f"--output-dir {path} cannot be made in {above}: {error.strerror or error}")
+    for inside in ("runs", "lab"):  # the folders the runs go in
+        where = os.path.join(path, inside)
+        if os.path.islink(where) and not os.path.exists(where):
+            fail(f"--output-dir {path} holds {where}, a link to {os.readlink(where)}, which does "
+                 "not exist, where its runs go: move it away or give another --output-dir")
+        if os.path.exists(where) and not os.path.isdir(where):
+            fail(f"--output-dir {path} holds a file {where} where its runs go: move it away or "
+                 "give another --output-dir")
 
 
 def writable_file(path):
@@ -187,9 +201,10 @@ def main(argv=None):
     if args.planner_probe:
         print(planners.planner_table())
         return 0
-    if args.lab:
-        return lab.lab(args.output_dir, args.workers, os.path.join(rows.ROOT, "results",
-                                                                   "lab.json"))
+    if args.lab:  # its records go where the sweep's do: beside --results, or in --output-dir
+        folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results") if (
+            args.results) else args.output_dir
+        return lab.lab(args.output_dir, args.workers, os.path.join(folder, lab.RECORDS))
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
     if args.print_sbatch or args.print_commands:

@@ -811,6 +811,9 @@ def _main():
     if extension and extension.lower() not in formats:
         _fail(f"--picture {args.picture}: {extension!r} is not a picture format matplotlib writes "
               f"(one of {', '.join(sorted(formats))})")
+    if os.path.basename(args.picture).startswith(".") or not os.path.basename(args.picture):
+        _fail(f"--picture {args.picture!r} names no picture file: give its name, e.g. "
+              "runs/env_demo.png")
     if os.path.isdir(args.picture):
         _fail(f"--picture {args.picture} is a folder: give the picture's file name, e.g. "
               f"{os.path.join(args.picture, 'env_demo.png')}")

@@ -14,6 +14,7 @@ import argparse
 import ast
 import csv
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -178,9 +179,19 @@ def flag(name):
 
 
 # ---------------------------------------------------------------------- checkpoints
-def load_checkpoint(path, variant, modules=None):
+def load_checkpoint(path, variant, modules=None, args=None):
     """A model.pt of this variant's script: its args, and the state dicts loaded into `modules`
-    (networks, optimizers) when given. Anything else ends the script with one sentence."""
+    (networks, optimizers) when given; `args`, the command's, name what differs when a network
+    does not fit. Anything else ends the script with one sentence."""
+    if os.path.isdir(path):
+        refuse(variant, f"checkpoint {path} is a folder: give the model.pt in it")
+    try:
+        os.stat(path)
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            refuse(variant, f"checkpoint {path} is a link in a loop")
+    if os.path.islink(path) and not os.path.exists(path):
+        refuse(variant, f"checkpoint {path} is a link to {os.readlink(path)}, which does not exist")
     if not os.path.isfile(path):
         left = " (only the .tmp that a save killed midway leaves, which holds no model)" * (
             os.path.isfile(path + ".tmp"))
@@ -201,6 +212,11 @@ def load_checkpoint(path, variant, modules=None):
     if saved["variant"] != variant:
         refuse(variant, f"{path} was trained by {saved['variant']}.py, not {variant}.py: use "
                         "that script")
+    missing = [name for name in modules or {} if name not in saved]
+    if missing and "actor" in saved:
+        refuse(variant, f"{path} holds the actor alone, not its {', '.join(missing)} (a trained "
+                        "network, as results/networks/ keeps them): --init-from needs the model.pt "
+                        "of a training run; --eval-only --checkpoint evaluates this one")
     for name, module in (modules or {}).items():
         problem = tensors_problem(saved.get(name))
         if problem:
@@ -215,7 +231,13 @@ def load_checkpoint(path, variant, modules=None):
         except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError):
             fits = False
         if not fits:
-            refuse(variant, f"the {name} in {path} does not fit what these arguments build")
+            apart = [f"{flag(k)} {getattr(args, k)!r} against its {saved['args'][k]!r}"
+                     for k in saved["args"] if hasattr(args, k) and k not in RUN_FIELDS
+                     and not k.startswith("eval_") and k not in ("seed", "num_agents")
+                     and getattr(args, k) != saved["args"][k]]
+            because = f" ({', '.join(apart)})" if apart else ""
+            refuse(variant, f"the {name} in {path} does not fit what these arguments build"
+                            f"{because}")
     return saved
 
 
@@ -390,10 +412,11 @@ class TrainingRun:
         self.done_before, self.rows_before = (0, 0, 0), []  # of the run this one goes on
         self.stop_signals, self.diverged = [], False
         if args.eval_only:  # the policy is the actor's: a checkpoint of it alone will do
-            saved = load_checkpoint(args.checkpoint, variant, {"actor": modules["actor"]})
-            self.trained_from = saved["args"].get("init_from", "")
+            saved = load_checkpoint(args.checkpoint, variant, {"actor": modules["actor"]}, args)
+            origin = saved["args"].get("init_from", "")  # any string: eval.json takes a model's
+            self.trained_from = origin if re.fullmatch(r"[^\x00-\x1f]{1,4000}\.pt", origin) else ""
         elif args.init_from:  # Adam's moments too (a fresh Adam's first steps are lr-sized),
-            saved = load_checkpoint(args.init_from, variant, modules)  # with this run's lr
+            saved = load_checkpoint(args.init_from, variant, modules, args)  # this run's lr
             if saved["args"]["num_agents"] == args.num_agents:  # go on where that run stopped
                 self.done_before = tuple(saved["trained_for"])
                 self.rows_before = earlier_rows(args.init_from, self.done_before[0])

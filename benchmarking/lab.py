@@ -1,5 +1,5 @@
 """The lab sheet's trainings (docs/lab.md): each script's short training, a flag of the transformer
-and each code change the sheet asks a student to make, over seeds 1-5, into results/lab.json.
+and each code change the sheet asks a student to make, over seeds 1-5, into lab.json (RECORDS).
 
 A code change is a list of (the line as the script has it, what the student writes instead),
 applied to a copy of the script in a scratch folder beside copies of the files it imports; the
@@ -10,15 +10,18 @@ lab resumes where it stopped.
 import concurrent.futures
 import json
 import os
+import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 
-from benchmarking import fail, rows
-from benchmarking.sweep import read_json
+from benchmarking import fail, rows, sweep
 from training_run import write_text
 
+RECORDS = "lab.json"
+"""the lab's records: in --output-dir, or beside --results in its results/ (the committed one)"""
 SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 25"
                   " --eval-episodes 50 --no-capture-gif --eval-num-agents").split()
 """a training of well under a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
@@ -77,56 +80,94 @@ def train(name, seed, folder):
     """One short training into `folder`, the script changed where the exercise says so in a
     scratch folder of its own: (the finished run folder or None, the CPU seconds of its process,
     its output's end). CPU seconds, not wall: a core's minutes, however many runs share the
-    machine."""
+    machine. After Ctrl-C or SIGTERM (sweep.stop) no run starts; a run alive in another lab on
+    this folder is left to it (its marker, as the sweep's)."""
     script, _, change = EXERCISES[name]
-    with tempfile.TemporaryDirectory(prefix="lab-") as scratch:
+    if sweep.stopped or sweep.running_elsewhere(folder):
+        return None, None, ""
+    os.makedirs(folder, exist_ok=True)
+    with (tempfile.TemporaryDirectory(prefix="lab-") as scratch,
+          tempfile.TemporaryFile("w+") as log, sweep.new_file(folder, sweep.RUNNING) as marker):
         where = rows.ROOT
         if change:
             where = scratch
             for imported in IMPORTED:
                 shutil.copy(os.path.join(rows.ROOT, imported), scratch)
             write_text(os.path.join(scratch, f"{script}.py"), changed_source(script, change))
-        with tempfile.TemporaryFile("w+") as log:
-            process = subprocess.Popen([sys.executable, *command(name, seed), "--output-dir",
-                                        os.path.abspath(folder)], cwd=where, stdout=log,
-                                       stderr=subprocess.STDOUT, text=True)
-            _, _, usage = os.wait4(process.pid, 0)
-            process.returncode = 0  # reaped here; rows.finished says whether it finished
-            log.seek(0)
-            return rows.finished(folder), usage.ru_utime + usage.ru_stime, log.read()[-1200:]
+        process = subprocess.Popen([sys.executable, *command(name, seed), "--output-dir",
+                                    os.path.abspath(folder)], cwd=where, stdout=log,
+                                   stderr=subprocess.STDOUT, text=True)
+        marker.write(f"{platform.node()} {process.pid}\n")
+        marker.flush()
+        sweep.running[process.pid] = process
+        if sweep.stopped:  # the signal came while it started
+            process.send_signal(sweep.stopped[0])
+        _, _, usage = os.wait4(process.pid, 0)
+        process.returncode = 0  # reaped here; rows.finished says whether it finished
+        del sweep.running[process.pid]
+        log.seek(0)
+        output = log.read()[-1200:]
+    os.remove(marker.name)  # this run's own marker
+    return rows.finished(folder), usage.ru_utime + usage.ru_stime, output
+
+
+def read_timings(path):
+    """The lab's CPU seconds so far, {run: seconds}; a file of another shape ends the lab in one
+    sentence before any run starts (the next write would replace it)."""
+    if not os.path.exists(path):
+        return {}
+    try:
+        seconds = sweep.read_json(path)
+    except (OSError, ValueError) as error:  # JSON's and UTF-8's errors are ValueErrors
+        fail(f"{path} cannot be read as the lab's CPU seconds ({error.__class__.__name__}): move "
+             "it away to start new ones")
+    if not (isinstance(seconds, dict) and all(
+            type(v) in (int, float) and v >= 0 for v in seconds.values())):
+        fail(f"{path} holds no CPU seconds by run, as the lab writes them: move it away to start "
+             "new ones")
+    return seconds
 
 
 def lab(output_dir, workers, results_path):
-    """Every run of the sheet not finished in <output_dir>/lab, `workers` side by side; then
-    results/lab.json, once every run has finished."""
+    """Every run of the sheet not finished in <output_dir>/lab, `workers` side by side; then the
+    records at results_path, once every run has finished. Ctrl-C or SIGTERM: the runs under way
+    save and stop, no other starts, their scratch copies go, one sentence, exit status 130."""
     plan = [(name, seed) for seed in SEEDS for name in EXERCISES]
     folder = {run: os.path.join(output_dir, "lab", f"{run[0]}__s{run[1]}") for run in plan}
     timings = os.path.join(output_dir, "lab", "cpu_seconds.json")
-    seconds = read_json(timings) if os.path.isfile(timings) else {}
+    seconds = read_timings(timings)
     todo = [run for run in plan if not rows.finished(folder[run])]
     os.makedirs(os.path.dirname(timings), exist_ok=True)
+    handlers = {s: signal.signal(s, sweep.stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with concurrent.futures.ThreadPoolExecutor(workers) as pool:
             futures = {pool.submit(train, *run, folder[run]): run for run in todo}
             for future in concurrent.futures.as_completed(futures):
                 run = futures[future]
                 done, cpu, log = future.result()
-                print(f"{run[0]}, seed {run[1]}: "
-                      + (f"{cpu:.0f} s of CPU" if done else f"failed\n{log}"))
                 if done:
                     seconds[os.path.basename(folder[run])] = round(cpu, 1)
                     write_text(timings, json.dumps(seconds, indent=1))
-    except KeyboardInterrupt:  # the runs got the Ctrl-C too, saved their model.pt and stopped
-        print("benchmark.py: the lab stopped by Ctrl-C; the same command goes on from there",
-              file=sys.stderr)
+                if cpu is not None and not sweep.stopped:  # a run that started, and not stopped
+                    print(f"{run[0]}, seed {run[1]}: "
+                          + (f"{cpu:.0f} s of CPU" if done else f"failed\n{log}"))
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+    if sweep.stopped:
+        print(f"benchmark.py: the lab stopped by {signal.Signals(sweep.stopped[0]).name}: the runs "
+              "under way saved their model.pt and stopped, no other run started; the same command "
+              "goes on from there", file=sys.stderr)
         return 130
     unfinished = [run for run in plan if not rows.finished(folder[run])]
     if unfinished:
-        print(f"{len(unfinished)} runs of the lab did not finish: no {results_path} written")
+        elsewhere = sum(sweep.running_elsewhere(folder[run]) for run in unfinished)
+        print(f"{len(unfinished)} runs of the lab did not finish ({elsewhere} of them running in "
+              f"another lab): no {results_path} written")
         return 1
     records = {}
     for name, (_, _, change) in EXERCISES.items():
-        runs = {seed: read_json(os.path.join(rows.finished(folder[name, seed]), "eval.json"))
+        runs = {seed: sweep.read_json(os.path.join(rows.finished(folder[name, seed]), "eval.json"))
                 for seed in SEEDS}
         records[name] = {
             "command": " ".join(["python", *command(name)]),
@@ -134,6 +175,7 @@ def lab(output_dir, workers, results_path):
             "score": {s: round(r["normalized_score"], 3) for s, r in runs.items()},
             "success": {s: round(r["success_rate"], 2) for s, r in runs.items()},
             "cpu_seconds": {s: seconds.get(f"{name}__s{s}") for s in SEEDS}}
+    os.makedirs(os.path.dirname(os.path.abspath(results_path)), exist_ok=True)
     write_text(results_path, json.dumps(records, indent=1) + "\n")
     print(f"lab records written to {results_path}")
     return 0

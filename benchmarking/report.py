@@ -13,8 +13,8 @@ import numpy as np
 
 from benchmarking.claims import check_claims
 from benchmarking.rows import (CURRICULUM, FAR_NUM_AGENTS, MEMORY_WORLD, TABLE_1,
-                               evaluation_budget, finished, run_folder, run_name)
-from benchmarking.sweep import binned, read_json, trained_apart
+                               evaluation_budget, finished, run_folder)
+from benchmarking.sweep import binned
 from benchmarking.tables import read_progress, short_table
 from training_run import write_text
 
@@ -66,11 +66,8 @@ def write_results(args, plan, text, memory_text, argv):
     if memory_run and os.path.exists(kept):  # a run restored from the records: its picture stays
         picture = (f"\n![an episode of {MEMORY_EPISODE}, seed {args.seeds[0]}]"
                    "(results/memory_episode.png)\n")
-    done = [finished(run_folder(args, *p)) for p in plan]
-    apart = [f"{run_name(*p)}: {', '.join(why)}" for p, folder in zip(plan, done) if folder
-             and (why := trained_apart(args, read_json(os.path.join(folder, "args.json")), *p))]
-    today = ("(each with its row's Args of today's scripts," if not apart else
-             f"({len(apart)} trained with other Args than their row's today: {'; '.join(apart)};")
+    done = [finished(run_folder(args, *p)) for p in plan]  # of today's Args: their folders' hash
+    today = "(each with its row's Args of today's scripts,"
     times = sorted(os.path.getmtime(os.path.join(d, "eval.json")) for d in done if d)
     when = [datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
             for t in times]

@@ -10,6 +10,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import runpy
 import sys
 
@@ -85,9 +86,13 @@ def run_folder(args, variant, num_agents, seed):
     run trains with (defining_args), so that a run of yesterday's defaults, of --quick's budget or
     from another 3-UAV run has a folder of its own, which no sweep touches again. The script makes
     its own run folder inside it."""
-    defining = json.dumps(defining_args(args, variant, num_agents, seed), sort_keys=True)
-    tag = hashlib.sha256(defining.encode()).hexdigest()[:8]
+    tag = tag_of(defining_args(args, variant, num_agents, seed))
     return os.path.join(args.output_dir, "runs", f"{run_name(variant, num_agents, seed)}__{tag}")
+
+
+def tag_of(defining):
+    """The short hash of a run's defining Args that ends its folder's name."""
+    return hashlib.sha256(json.dumps(defining, sort_keys=True).encode()).hexdigest()[:8]
 
 
 NOT_TRAINING = {*training_run.RUN_FIELDS, "seed", "num_agents", "threads", "cuda", "capture_gif"}
@@ -113,6 +118,38 @@ def defining_args(args, variant, num_agents, seed):
     return defining
 
 
+RUN_FOLDER_NAME = re.compile(r"(?P<row>\w+)__n(?P<n>\d+)__s(?P<seed>\d+)__(?P<tag>[0-9a-f]{8})")
+"""a run folder of the plan: `<run name>__<tag>` (run_folder)"""
+
+
+def not_its_run(run_dir, trained_with):
+    """Why the run in run_dir, a script's folder inside a run folder of the plan, is not the run
+    its folder's name says (another row, N or seed; Args that hash to another tag), or None, as it
+    is for any other folder. A link to another row's run, or an args.json edited after the run,
+    would otherwise put its numbers under this row."""
+    named = RUN_FOLDER_NAME.fullmatch(os.path.basename(os.path.dirname(run_dir)))
+    variant = named and {slug(v): v for v in VARIANTS}.get(named["row"])
+    if not variant:
+        return None
+    num_agents, seed = int(named["n"]), int(named["seed"])
+    recorded = training_run.WORLD_BEFORE_ITS_OPTIONS | ADDED_SINCE | trained_with
+    if (recorded.get("num_agents"), recorded.get("seed")) != (num_agents, seed):
+        return (f"its args.json is of N = {recorded.get('num_agents')}, seed "
+                f"{recorded.get('seed')}, not of the folder's N = {num_agents}, seed {seed}")
+    defining = {k: recorded.get(k) for k in training_args(variant) if k not in NOT_TRAINING
+                and not (k in ADDED_SINCE and recorded.get(k) == ADDED_SINCE[k])}
+    starts = [{}]
+    if num_agents != 3 and curriculum(variant):  # init_from: <3-UAV run folder>/<run>/model.pt,
+        run = os.path.dirname(recorded.get("init_from") or "")  # that folder here, or restored
+        beside = os.path.join(os.path.dirname(os.path.dirname(run_dir)),  # under another name
+                              f"{run_name(variant, 3, seed)}__*", os.path.basename(run))
+        starts = [{"starts_from": os.path.basename(os.path.dirname(folder))}
+                  for folder in [run, *glob.glob(beside)]]
+    if all(tag_of(defining | start) != named["tag"] for start in starts):
+        return f"its args.json is not of the {variant} run its folder's name says ({named['tag']})"
+    return None
+
+
 EVAL_FIELDS = {"num_agents", "team_return", "normalized_score", "success_rate",
                "steps_to_goal_mean", "by_num_agents"}
 """what the table and the claims read of a finished run's eval.json"""
@@ -134,11 +171,33 @@ def finished(folder):
     if not done:
         return None
     run_dir = os.path.dirname(done[-1])
-    problem = unreadable(run_dir)
+    problem, fate = unreadable(run_dir), "it counts as not finished and runs again"
+    if not problem:
+        problem, fate = foreign(run_dir), "it is not counted, and left as it is"
     if problem and run_dir not in _said:
         _said.add(run_dir)
-        print(f"{run_dir}: {problem}: it counts as not finished and runs again", file=sys.stderr)
+        print(f"{run_dir}: {problem}: {fate}", file=sys.stderr)
     return None if problem else run_dir
+
+
+def foreign(run_dir):
+    """not_its_run for a finished run's folder whose args.json reads."""
+    with open(os.path.join(run_dir, "args.json")) as f:
+        return not_its_run(run_dir, json.load(f))
+
+
+def in_the_way(folder):
+    """Why a run of the plan cannot go into its folder, or None: a file or a link to nothing in
+    its place, or a finished run there that is not the one its name says (foreign), which a run
+    of the row would be written beside."""
+    if os.path.islink(folder) and not os.path.exists(folder):
+        return f"{folder} is a link to {os.readlink(folder)}, which does not exist"
+    if os.path.lexists(folder) and not os.path.isdir(folder):
+        return f"{folder} is a file"
+    done = sorted(glob.glob(os.path.join(folder, "*", "eval.json")))
+    run_dir = done and os.path.dirname(done[-1])
+    problem = run_dir and not unreadable(run_dir) and foreign(run_dir)
+    return f"{run_dir}: {problem}" if problem else None
 
 
 def unreadable(run_dir):

@@ -33,8 +33,8 @@ from tqdm import tqdm
 
 from benchmarking import fail
 from benchmarking.rows import (ADDED_SINCE, NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command,
-                               curriculum, finished, model_of, plan_flags, run_folder, run_name,
-                               script_path, starts_from, training_args)
+                               curriculum, finished, in_the_way, model_of, plan_flags, run_folder,
+                               run_name, script_path, starts_from, training_args)
 from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json,
                           write_atomically, write_json, write_text)
 
@@ -44,6 +44,8 @@ marker a killed sweep left stays, and the next is running-2.pid beside it (new_f
 RECORDS = "runs.json"
 """beside RESULTS.md's plots: what the report reads of each finished run. Run folders are not
 committed, so a sweep on a fresh clone restores its finished runs from here and resumes"""
+QUICK_RECORDS = "runs-quick.json"
+"""--quick's records, apart: a run of the tiny budget never replaces a full run's record"""
 RECORD_FIELDS = {"finished_at", "folder", "args", "eval", "progress"}
 RECORDED_COLUMNS = ("episode", "team_return", "wall_time", "sps")
 """the progress.csv columns that the curves and the table read"""
@@ -62,7 +64,9 @@ def read_json(path):
 
 # ---------------------------------------------------------------------- the records
 def records_path(args):
-    return os.path.join(os.path.dirname(os.path.abspath(args.results)), "results", RECORDS)
+    """The records beside --results (--quick's apart), in its results/ folder."""
+    return os.path.join(os.path.dirname(os.path.abspath(args.results)), "results",
+                        QUICK_RECORDS if args.quick else RECORDS)
 
 
 def load_records(path, report=True):
@@ -140,10 +144,45 @@ def binned(rows, bins=RECORDED_ROWS):
             for part in np.array_split(np.arange(len(rows)), bins)]
 
 
+def record_lines(path):
+    """The records file's lines as they are, {run name: the record's JSON text}, and the lines
+    that hold no record (kept too: save_records writes over no record it does not replace). A
+    file in another layout than a run per line gives each record as strict_json writes it."""
+    if not os.path.exists(path):
+        return {}, []
+    with open(path, encoding="utf-8") as f:  # load_records has read it as text
+        text = f.read()
+    named, others = {}, []
+    for line in text.splitlines():
+        part = line.strip().rstrip(",")
+        if part in ("{", "}", ""):
+            continue
+        try:
+            entry = json.loads("{" + part + "}")
+        except json.JSONDecodeError:  # kept by the name it starts with, or as a line apart
+            name = re.match(r'"([\w.-]+)": ', part)
+            if name:
+                named[name[1]] = part[name.end():]
+            else:
+                others.append(part)
+            continue
+        for name, record in entry.items():  # one, as save_records writes it
+            head = f"{json.dumps(name)}: "
+            named[name] = part[len(head):] if part.startswith(head) else strict_json(record)
+    try:
+        whole = json.loads(text)
+    except json.JSONDecodeError:
+        return named, others
+    return ({k: strict_json(v) for k, v in whole.items()}, []) if others else (named, others)
+
+
 def save_records(args, plan):
-    """Add every finished run of the plan to the records beside the report (others are kept)."""
+    """Add every finished run of the plan to the records beside the report. Every other record is
+    kept as the file has it, byte for byte, a record that load_records left out too."""
     path = records_path(args)
-    records = load_records(path, report=False)  # restore_records said what it left out
+    load_records(path, report=False)  # a file of no records stops here; restore said the rest
+    kept, others = record_lines(path)
+    records = {}
     for p in plan:
         folder = finished(run_folder(args, *p))
         if not folder:
@@ -157,8 +196,9 @@ def save_records(args, plan):
             "eval": read_json(os.path.join(folder, "eval.json")),
             "progress": [[row[c] for c in RECORDED_COLUMNS] for row in rows]}
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    lines = [f"{json.dumps(k)}: {strict_json(v)}"  # a run per line: a new run is a one-line diff
-             for k, v in sorted(records.items())]
+    written = kept | {k: strict_json(v) for k, v in records.items()}
+    lines = [f"{json.dumps(k)}: {v}"  # a run per line: a new run is a one-line diff
+             for k, v in sorted(written.items())] + others
     write_text(path, "{\n" + ",\n".join(lines) + "\n}\n")
 
 
@@ -175,7 +215,8 @@ def save_networks(args, plan):
         slim = {key: saved[key] for key in ("variant", "trained_for", "actor")}
         # where the run wrote and what it started from are no Args of the file: no path in it
         slim["args"] = {k: v for k, v in saved["args"].items() if k not in RUN_FIELDS}
-        path = os.path.join(os.path.dirname(records_path(args)), "networks", f"{run_name(*p)}.pt")
+        networks = "networks-quick" if args.quick else "networks"  # --quick's apart, as its records
+        path = os.path.join(os.path.dirname(records_path(args)), networks, f"{run_name(*p)}.pt")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         write_atomically(path, lambda tmp: torch.save(slim, tmp))
 
@@ -253,6 +294,8 @@ def marker_alive(path):
     try:
         with open(path) as f:
             host, pid = f.read().split()
+        if not (pid.isdigit() and int(pid) > 0):  # 0 and -1 would name a group, or every process
+            return False
         if host == platform.node():
             os.kill(int(pid), 0)  # signal 0 checks that the process exists and sends nothing
     except (OSError, ValueError, OverflowError):  # unreadable, not `host pid`, or the run is gone
@@ -383,9 +426,15 @@ def sweep(args, plan):
     for p in elsewhere:
         print(f"left to the other sweep: {run_folder(args, *p)} (delete its running*.pid if that "
               "sweep is gone)")
+    blocked = [(p, in_the_way(run_folder(args, *p))) for p in todo]
+    failed = [f"{v}, N = {n}, seed {s}: not run: {why}; move it away to run it"
+              for (v, n, s), why in blocked if why]
+    for line in failed:
+        print(f"failed: {line}")
+    todo = [p for p, why in blocked if not why]
     job = functools.partial(run, again=frozenset(again))
     later = [p for p in todo if starts_from(args, *p) == ""]
-    failed = in_parallel(args, job, [p for p in todo if p not in later], "benchmark")
+    failed += in_parallel(args, job, [p for p in todo if p not in later], "benchmark")
     if later and not stopped:
         failed += in_parallel(args, job, [p for p in later if starts_from(args, *p)],
                               "benchmark, from 3 UAVs")
@@ -409,7 +458,10 @@ def print_commands(args, plan, argv):
     if waiting:
         print(f"{len(waiting)} runs start from 3-UAV runs that have not finished: print the "
               "commands again once they have", file=sys.stderr)
-    ready = [p for p in todo if p not in waiting]
+    why_not = {p: in_the_way(run_folder(args, *p)) for p in todo if p not in waiting}
+    for why in filter(None, why_not.values()):
+        print(f"not printed: {why}: move it away to run it", file=sys.stderr)
+    ready = [p for p, why in why_not.items() if not why]
     if ready and args.print_sbatch:
         print(sbatch_script(args, ready, argv))
     elif ready:

@@ -92,7 +92,7 @@ def test_a_run_in_progress_is_not_restored_from_its_record(quick, tmp_path):
     earlier run) would count as the run finished, and a stage at scale would start from it."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    shutil.copy(out / "results" / sweep.QUICK_RECORDS, tmp_path / "results")
     run = folder(tmp_path, "MADDPG")
     run.mkdir(parents=True)
     (run / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
@@ -108,7 +108,7 @@ def test_a_fresh_clone_restores_the_recorded_runs_reports_them_the_same_and_resu
     counts the recorded runs as finished and reports them as the machine that ran them did."""
     out, _, printed_there = quick
     (tmp_path / "results").mkdir()
-    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    shutil.copy(out / "results" / sweep.QUICK_RECORDS, tmp_path / "results")
     code, printed = run_sweep(tmp_path, "--results", str(tmp_path / "RESULTS.md"))
     assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
     def table_rows(text):
@@ -230,7 +230,7 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
                      variants=[row])[0] == 0
     fresh = tmp_path / "fresh"
     (fresh / "results").mkdir(parents=True)
-    shutil.copy(tmp_path / "results" / sweep.RECORDS, fresh / "results")
+    shutil.copy(tmp_path / "results" / sweep.QUICK_RECORDS, fresh / "results")
     code, printed = run_sweep(fresh, *counts, "--results", str(fresh / "RESULTS.md"),
                               variants=[row])
     assert code == 0 and "2 runs: 2 finished before, 0 to run" in printed
@@ -269,7 +269,17 @@ def test_a_graph_row_at_scale_trains_its_3_uav_network_on_6_uavs(quick, tmp_path
     ("--memory-probe --results {tmp}/R.md", "--memory-probe reads no run of the plan and none of "
      "--output-dir, --results: give it alone"),
     ("--lab --seeds 4", "--lab reads no run of the plan and none of --seeds: give it alone or "
-     "with --output-dir, --workers"),
+     "with --output-dir, --results, --workers"),
+    ("--output-dir {tmp}/with-a-file", "--output-dir {tmp}/with-a-file holds a file "
+     "{tmp}/with-a-file/runs where its runs go"),
+    ("--report-only --results {tmp}/R.md --output-dir {tmp}/with-a-link", "--output-dir "
+     "{tmp}/with-a-link holds {tmp}/with-a-link/runs, a link to {tmp}/nowhere, which does not "
+     "exist"),
+    ("--lab --output-dir {tmp}/with-a-lab-file", "holds a file {tmp}/with-a-lab-file/lab where"),
+    pytest.param("--lab --output-dir /proc/x", "--output-dir /proc/x cannot be made in /proc",
+                 marks=pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="Linux's /proc")),
+    pytest.param("--output-dir /proc/x", "--output-dir /proc/x cannot be made in /proc",
+                 marks=pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="Linux's /proc")),
     ("--update-cost --report-only", "--report-only: not allowed with argument --update-cost"),
 ])
 def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_path, capsys):
@@ -278,6 +288,11 @@ def test_bad_input_ends_in_one_sentence_and_runs_nothing(flags, message, tmp_pat
     (tmp_path / "a-folder" / "results").write_text("a file where the plots would go")
     (tmp_path / "binary.md").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     os.symlink(tmp_path / "nowhere", tmp_path / "dangling")
+    for folder_, name in (("with-a-file", "runs"), ("with-a-lab-file", "lab")):  # files where the
+        (tmp_path / folder_).mkdir()  # runs go
+        (tmp_path / folder_ / name).write_text("not a folder")
+    (tmp_path / "with-a-link").mkdir()
+    os.symlink(tmp_path / "nowhere", tmp_path / "with-a-link" / "runs")
     before = snapshot(tmp_path)
     out = tmp_path / "out"
     fill = {"{tmp}": str(tmp_path), "{out}": str(out)}
@@ -301,10 +316,10 @@ def test_a_record_of_other_arguments_is_reported_and_its_run_runs_again(field, a
     run runs with today's arguments; the other record is restored."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    with open(out / "results" / sweep.RECORDS) as f:
+    with open(out / "results" / sweep.QUICK_RECORDS) as f:
         records = json.load(f)
     del records["maddpg__n3__s1"]["args"][field]
-    with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
+    with open(tmp_path / "results" / sweep.QUICK_RECORDS, "w") as f:
         json.dump(records, f)
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
@@ -376,19 +391,19 @@ def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
     which line, counts that run as not recorded, runs it, and writes the records whole again."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    lines = (out / "results" / sweep.RECORDS).read_text().splitlines()
+    lines = (out / "results" / sweep.QUICK_RECORDS).read_text().splitlines()
     number = next(i for i, line in enumerate(lines, 1) if line.startswith('"maddpg__n3__s1"'))
     lines[number - 1] = lines[number - 1][:200]  # cut short
-    (tmp_path / "results" / sweep.RECORDS).write_text("\n".join(lines) + "\n")
+    (tmp_path / "results" / sweep.QUICK_RECORDS).write_text("\n".join(lines) + "\n")
     stdout, stderr = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
         argv = ["--quick", "--seeds", "1", "--workers", "2", "--output-dir", str(tmp_path),
                 "--variants", *ROWS, "--results", str(tmp_path / "RESULTS.md")]
         assert benchmark.main(argv) == 0
-    assert f"{sweep.RECORDS}, line {number}: not a record" in stderr.getvalue()
+    assert f"{sweep.QUICK_RECORDS}, line {number}: not a record" in stderr.getvalue()
     assert "2 runs: 1 finished before, 1 to run" in stdout.getvalue()
     assert rows.finished(str(folder(tmp_path, "MADDPG")))
-    with open(tmp_path / "results" / sweep.RECORDS) as f:
+    with open(tmp_path / "results" / sweep.QUICK_RECORDS) as f:
         assert sorted(json.load(f)) == ["gt_on_critic_and_actor__n3__s1", "maddpg__n3__s1"]
 
 
@@ -465,18 +480,32 @@ def test_a_rewritten_report_keeps_its_hand_written_reading_and_runs_nothing(quic
     assert "from 1 of 2 planned runs" in text and not (folder(out, "RMADDPG")).exists()
 
 
-def test_the_report_names_a_run_that_trained_with_other_args_than_its_rows_today(quick, tmp_path):
-    """--report-only sets nothing aside, so a run of yesterday's defaults can be in the report:
-    its header says which, and with which Args."""
+@pytest.mark.parametrize("case", ["args.json edited", "a link to another row's run"])
+def test_a_folder_that_holds_another_run_than_its_name_says_is_said_and_left(case, quick,
+                                                                               tmp_path):
+    """A run folder is not trusted by its name: an args.json edited after the run (gamma), or a
+    link from MADDPG's folder to the transformer's run, is said in one line, is in no table, and
+    the sweep neither counts it nor writes into it."""
     shutil.copytree(quick[0] / "runs", tmp_path / "runs")
-    args_json = next((folder(tmp_path, "MADDPG")).glob("*/args.json"))
-    args_json.write_text(args_json.read_text().replace('"total_episodes": 64',
-                                                       '"total_episodes": 65'))
-    code, _ = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "RESULTS.md"))
-    text = (tmp_path / "RESULTS.md").read_text()
-    assert code == 0
-    assert ("from 2 of 2 planned runs\n(1 trained with other Args than their row's today: "
-            "maddpg__n3__s1: total_episodes 65 against 64; finished between") in text
+    maddpg = folder(tmp_path, "MADDPG")
+    if case == "args.json edited":
+        args_json = next(maddpg.glob("*/args.json"))
+        args_json.write_text(args_json.read_text().replace('"gamma": 0.95', '"gamma": 0.5'))
+    else:
+        shutil.rmtree(maddpg)
+        os.symlink(folder(tmp_path, "GT on critic and actor"), maddpg)
+    before = snapshot(tmp_path)
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()) as out:
+        argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path), "--variants", "MADDPG"]
+        assert benchmark.main([*argv, "--report-only"]) == 0
+        assert "| MADDPG | - |" in out.getvalue()
+        assert benchmark.main([*argv, "--workers", "1"]) == 1  # the run: not run, a failure
+    assert_kept(before, tmp_path, ["table.md", "curves_"])
+    said = [line for line in stderr.getvalue().splitlines() if "its args.json is not of" in line
+            or "its args.json is of" in line]
+    assert len(said) == 1 and said[0].endswith("it is not counted, and left as it is"), said
+    assert "MADDPG, N = 3, seed 1: not run: " in out.getvalue()
 
 
 @pytest.mark.parametrize(
@@ -651,14 +680,14 @@ def test_a_relative_output_dir_is_read_against_the_working_folder(tmp_path, monk
 def test_a_records_file_that_holds_no_records_stops_the_sweep_untouched(contents, message,
                                                                         tmp_path, capsys):
     (tmp_path / "results").mkdir()
-    (tmp_path / "results" / sweep.RECORDS).write_bytes(contents)
+    (tmp_path / "results" / sweep.QUICK_RECORDS).write_bytes(contents)
     argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path / "out"), "--variants",
             "MADDPG", "--results", str(tmp_path / "RESULTS.md")]
     with pytest.raises(SystemExit) as stop:
         benchmark.main(argv)
     err = capsys.readouterr().err
     assert stop.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
-    assert (tmp_path / "results" / sweep.RECORDS).read_bytes() == contents
+    assert (tmp_path / "results" / sweep.QUICK_RECORDS).read_bytes() == contents
     assert sorted(os.listdir(tmp_path)) == ["results"]
 
 
@@ -671,10 +700,10 @@ def test_a_record_of_the_wrong_shape_is_said_and_the_rest_are_kept(field, value,
                                                                    tmp_path):
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    with open(out / "results" / sweep.RECORDS) as f:
+    with open(out / "results" / sweep.QUICK_RECORDS) as f:
         records = json.load(f)
     records["maddpg__n3__s1"][field] = value
-    with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
+    with open(tmp_path / "results" / sweep.QUICK_RECORDS, "w") as f:
         json.dump(records, f)
     stderr = io.StringIO()
     with contextlib.redirect_stderr(stderr):
@@ -760,11 +789,11 @@ def test_a_record_of_the_wrong_types_is_restored_said_and_not_reported(quick, tm
     finished, the other row is reported."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    with open(out / "results" / sweep.RECORDS) as f:
+    with open(out / "results" / sweep.QUICK_RECORDS) as f:
         records = json.load(f)
     records["maddpg__n3__s1"]["eval"]["normalized_score"] = None
     records["gt_on_critic_and_actor__n3__s1"]["progress"][0][0] = "abc"
-    with open(tmp_path / "results" / sweep.RECORDS, "w") as f:
+    with open(tmp_path / "results" / sweep.QUICK_RECORDS, "w") as f:
         json.dump(records, f)
     argv = ["--quick", "--seeds", "1", "--output-dir", str(tmp_path / "out"), "--variants", *ROWS,
             "--report-only", "--results", str(tmp_path / "RESULTS.md")]
@@ -842,12 +871,18 @@ def a_dead_pid():
     return gone.stdout.strip()
 
 
+def of_seed(run_folder, seed):
+    """A copy of a finished run made the run of another seed, as its args.json says."""
+    args_json, = run_folder.glob("*/args.json")
+    args_json.write_text(json.dumps(json.loads(args_json.read_text()) | {"seed": seed}))
+
+
 def every_kind_of_run_folder(quick, tree):
     """A tree of MADDPG's quick runs, seeds 1-6, with one of each kind of folder a sweep meets,
     in tree / "out", the records beside tree / "RESULTS.md"; returns the seeds' folders."""
     out, _, _ = quick
     (tree / "results").mkdir(parents=True)
-    shutil.copy(out / "results" / sweep.RECORDS, tree / "results")
+    shutil.copy(out / "results" / sweep.QUICK_RECORDS, tree / "results")
     done = folder(out, "MADDPG")
     seeds = {seed: folder(tree / "out", "MADDPG", seed=seed) for seed in range(1, 7)}
     args = benchmark.parse_args(["--quick", "--output-dir", str(tree / "out"), "--results",
@@ -857,11 +892,13 @@ def every_kind_of_run_folder(quick, tree):
     shutil.copytree(rows.finished(str(done)), interrupted)
     os.remove(interrupted / "eval.json")
     shutil.copytree(done, tree / "elsewhere")  # seed 3: a link to a finished run
+    of_seed(tree / "elsewhere", 3)
     os.symlink(tree / "elsewhere", seeds[3])
     for seed, pid in ((4, os.getpid()), (5, a_dead_pid())):  # a live and a dead marker
         seeds[seed].mkdir()
         (seeds[seed] / sweep.RUNNING).write_text(f"{platform.node()} {pid}\n")
     shutil.copytree(done, seeds[6])  # seed 6: finished here
+    of_seed(seeds[6], 6)
     runs = tree / "out" / "runs"
     shutil.copytree(done, runs / "maddpg__n3__s1")  # yesterday's layout, and yesterday's Args
     shutil.copytree(done, runs / "maddpg__n3__s1__0badc0de")
@@ -869,30 +906,46 @@ def every_kind_of_run_folder(quick, tree):
     (runs / "my-notes" / "notes.txt").write_text("a folder the user made\n")
     os.symlink(tree / "nowhere", runs / "dangling")
     (tree / "out" / "notes.txt").write_text("mine\n")
+    a_lab = tree / "out" / "lab"  # the lab's: finished, interrupted (model.pt), cut short
+    shutil.copytree(done, a_lab / "maddpg__s1")
+    shutil.copytree(interrupted, a_lab / "maddpg__s2" / interrupted.name)
+    shutil.copytree(done, a_lab / "maddpg__s3")
+    with open(next((a_lab / "maddpg__s3").glob("*/eval.json")), "r+") as f:
+        f.truncate(50)
+    (a_lab / "cpu_seconds.json").write_text('{"maddpg__s1": 1.5}')
     return seeds
 
 
 def test_every_mode_keeps_every_file_it_did_not_write(quick, tmp_path, monkeypatch):
     """The sweep creates and never destroys: each mode, on a tree of every kind of run folder
     (finished, restored, interrupted with its model.pt, linked, running in another sweep, left by
-    a killed one, of other Args, of the quick budget under the default one, the user's own),
-    leaves every file there as it was, but for the table and the results it is asked to write."""
+    a killed one, of other Args, of the quick budget under the default one, the user's own) and a
+    lab's (finished, interrupted, cut short), leaves every file there as it was, but for the
+    table, the results and the lab's records it is asked to write; the repository's results/
+    stay as they are."""
     tree = tmp_path / "tree"
     seeds = every_kind_of_run_folder(quick, tree)
     plan = ["--variants", "MADDPG", "--seeds", *map(str, seeds), "--output-dir",
             str(tree / "out")]
     results = ["--results", str(tree / "RESULTS.md")]
     written = ("RESULTS.md", "results", os.path.join("out", "table.md"),
-               os.path.join("out", "curves_"))
+               os.path.join("out", "curves_"), os.path.join("out", "lab.json"),
+               os.path.join("out", "lab", "cpu_seconds.json"))
     monkeypatch.chdir(tree)  # the probes take no folder: whatever they wrote would be here
+    tiny_lab(monkeypatch, exercises=("maddpg",), seeds=(1, 2, 3))
+    repository = snapshot(ROOT / "results")
     for mode in (["--quick", "--print-commands", *plan, *results], ["--print-commands", *plan],
                  ["--quick", "--print-sbatch", *plan, *results], ["--print-sbatch", *plan],
                  ["--quick", "--report-only", *plan, *results], ["--report-only", *plan, *results],
-                 ["--memory-probe"], ["--quick", "--workers", "2", *plan, *results]):
+                 ["--memory-probe"], ["--lab", "--output-dir", str(tree / "out")],
+                 ["--quick", "--workers", "2", *plan, *results]):
         before = snapshot(tree)
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
             assert benchmark.main(mode) == 0, mode
         assert_kept(before, tree, written)
+    assert snapshot(ROOT / "results") == repository  # the committed records, lab.json among them
+    for seed in (2, 3):  # the lab ran its interrupted and cut runs again, beside their old files
+        assert rows.finished(str(tree / "out" / "lab" / f"maddpg__s{seed}"))
     # the sweep ran the interrupted run and the one a killed sweep left, beside their old files
     assert rows.finished(str(seeds[2])) and rows.finished(str(seeds[5]))
     assert not rows.finished(str(seeds[4]))  # left to the live sweep
@@ -907,7 +960,7 @@ def test_an_interrupted_run_beside_its_record_is_kept_and_printed(quick, tmp_pat
     for name, linked in (("plain", False), ("linked", True)):
         tree = tmp_path / name
         (tree / "results").mkdir(parents=True)
-        shutil.copy(out / "results" / sweep.RECORDS, tree / "results")
+        shutil.copy(out / "results" / sweep.QUICK_RECORDS, tree / "results")
         interrupted = tree / "copy" / f"{rows.slug(row)}__1__1700000000"
         shutil.copytree(rows.finished(str(folder(out, row))), interrupted)
         os.remove(interrupted / "eval.json")
@@ -937,7 +990,7 @@ def test_report_only_never_writes_into_a_run_folder(quick, tmp_path):
     out, _, _ = quick
     shutil.copytree(out / "runs", tmp_path / "runs")
     (tmp_path / "results").mkdir()
-    shutil.copy(out / "results" / sweep.RECORDS, tmp_path / "results")
+    shutil.copy(out / "results" / sweep.QUICK_RECORDS, tmp_path / "results")
     evaluation = os.path.join(rows.finished(str(folder(tmp_path, "MADDPG"))), "eval.json")
     with open(evaluation, "r+") as f:
         f.truncate(100)
@@ -1053,10 +1106,10 @@ def test_a_record_finished_at_no_time_is_said_and_not_restored(quick, tmp_path, 
     """A finished_at past what a file's time can hold: one line, no folder, partial or whole."""
     out, _, _ = quick
     (tmp_path / "results").mkdir()
-    with open(out / "results" / sweep.RECORDS) as f:
+    with open(out / "results" / sweep.QUICK_RECORDS) as f:
         records = json.load(f)
     records["maddpg__n3__s1"]["finished_at"] = 1e300
-    (tmp_path / "results" / sweep.RECORDS).write_text(json.dumps(records))
+    (tmp_path / "results" / sweep.QUICK_RECORDS).write_text(json.dumps(records))
     args = benchmark.parse_args(["--quick", "--output-dir", str(tmp_path / "out"), "--results",
                                  str(tmp_path / "RESULTS.md")])
     sweep.restore_records(args, [("MADDPG", 3, 1)])
@@ -1107,3 +1160,161 @@ def test_a_stale_line_of_the_lab_sheet_ends_the_lab_in_one_sentence(capsys):
         lab.changed_source("maddpg", [("    a line no script has", "anything")])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "no longer has this line of the lab sheet" in err
+
+
+# ---------------------------------------------------------------------- the lab's and the records'
+def tiny_lab(monkeypatch, exercises=("maddpg", "no_target_networks"), seeds=(1, 2)):
+    """The lab at TINY's budget, a few exercises on a few seeds."""
+    monkeypatch.setattr(lab, "SHORT_TRAINING", TINY)
+    monkeypatch.setattr(lab, "SEEDS", seeds)
+    monkeypatch.setattr(lab, "EXERCISES", {name: lab.EXERCISES[name] for name in exercises})
+
+
+@pytest.mark.parametrize("who, stop", [("group", signal.SIGINT), ("lab", signal.SIGINT),
+                                       ("lab", signal.SIGTERM)])
+def test_a_signal_stops_the_lab_in_one_sentence_and_starts_no_other_run(who, stop, tmp_path):
+    """Ctrl-C to the process group, or SIGINT or SIGTERM to the lab alone, while its first run
+    trains: that run is told, saves and stops, no other run starts, its scratch copy goes, and
+    the lab ends in one sentence with exit status 130."""
+    out, scratch = tmp_path / "out", tmp_path / "tmp"
+    scratch.mkdir()
+    process = subprocess.Popen(
+        [sys.executable, "benchmark.py", "--lab", "--workers", "1", "--output-dir", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, env={**os.environ, "TMPDIR": str(scratch)})
+    for _ in range(600):  # until the first run's marker names its process, and it trains
+        markers = list((out / "lab").glob(f"*/{sweep.RUNNING}"))
+        if markers and markers[0].read_text().strip() and list(markers[0].parent.glob("*/")):
+            break
+        time.sleep(0.1)
+    child = int(markers[0].read_text().split()[1])
+    (os.killpg if who == "group" else os.kill)(process.pid, stop)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130 and "Traceback" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1].startswith(
+        f"benchmark.py: the lab stopped by {stop.name}: the runs under way")
+    assert [p.name for p in (out / "lab").iterdir() if p.is_dir()] == ["maddpg__s1"]
+    assert not list((out / "lab").glob(f"*/{sweep.RUNNING}")) and not list(scratch.glob("lab-*"))
+    with pytest.raises(ProcessLookupError):  # the run was told, and is gone
+        os.kill(child, 0)
+    assert list((out / "lab" / "maddpg__s1").glob("*/model.pt"))  # it saved what it learned
+
+
+@pytest.mark.parametrize("contents", ['{"maddpg__s1": 3', "[1, 2]", '{"maddpg__s1": "x"}'])
+def test_a_bad_lab_timings_file_ends_the_lab_in_one_sentence_before_any_run(contents, tmp_path,
+                                                                            monkeypatch, capsys):
+    tiny_lab(monkeypatch)
+    (tmp_path / "lab").mkdir()
+    (tmp_path / "lab" / "cpu_seconds.json").write_text(contents)
+    with pytest.raises(SystemExit) as stop:
+        lab.lab(str(tmp_path), 1, str(tmp_path / "lab.json"))
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "cpu_seconds.json" in err and "move it away" in err
+    assert len(err.strip().splitlines()) == 1
+    assert os.listdir(tmp_path / "lab") == ["cpu_seconds.json"]
+    assert (tmp_path / "lab" / "cpu_seconds.json").read_text() == contents
+
+
+def test_the_lab_leaves_a_run_alive_in_another_lab_and_writes_its_records_where_told(
+        tmp_path, monkeypatch, capsys):
+    """Two labs on one --output-dir: a run whose marker names a live process is left to it, and no
+    records are written. The lab's records go to --output-dir, or beside --results: never to the
+    repository's results/lab.json unless told."""
+    tiny_lab(monkeypatch, exercises=("maddpg",), seeds=(1,))
+    repo_records = (ROOT / "results" / lab.RECORDS).read_bytes()
+    live = tmp_path / "out" / "lab" / "maddpg__s1"
+    live.mkdir(parents=True)
+    (live / sweep.RUNNING).write_text(f"{platform.node()} {os.getpid()}\n")
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert benchmark.main(["--lab", "--output-dir", str(tmp_path / "out")]) == 1
+    assert "1 runs of the lab did not finish (1 of them running in another lab)" in (
+        printed.getvalue())
+    assert os.listdir(live) == [sweep.RUNNING]
+    (live / sweep.RUNNING).unlink()
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.main(["--lab", "--output-dir", str(tmp_path / "out")]) == 0
+        assert benchmark.main(["--lab", "--output-dir", str(tmp_path / "out"), "--results",
+                               str(tmp_path / "R.md")]) == 0
+    written = json.loads((tmp_path / "out" / lab.RECORDS).read_text())
+    assert list(written) == ["maddpg"] and list(written["maddpg"]["score"]) == ["1"]
+    assert json.loads((tmp_path / "results" / lab.RECORDS).read_text()) == written
+    assert not (tmp_path / "R.md").exists()  # the lab writes no report
+    assert (ROOT / "results" / lab.RECORDS).read_bytes() == repo_records
+
+
+def test_a_dangling_link_where_a_run_folder_goes_is_said_and_the_rest_train(tmp_path):
+    out = tmp_path / "b"
+    link = folder(out, "MADDPG")
+    link.parent.mkdir(parents=True)
+    os.symlink(tmp_path / "nowhere", link)
+    stderr = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()) as printed, contextlib.redirect_stderr(stderr):
+        argv = ["--quick", "--seeds", "1", "--workers", "1", "--output-dir", str(out)]
+        assert benchmark.main([*argv, "--variants", "MADDPG", "RMADDPG"]) == 1
+    assert (f"failed: MADDPG, N = 3, seed 1: not run: {link} is a link to {tmp_path / 'nowhere'}, "
+            "which does not exist; move it away to run it") in printed.getvalue()
+    assert "Traceback" not in stderr.getvalue() and os.readlink(link) == str(tmp_path / "nowhere")
+    assert rows.finished(str(folder(out, "RMADDPG")))
+
+
+def full_records(quick, tmp_path):
+    """tmp_path/results/runs.json: the quick sweep's records made those of a full sweep, beside
+    a trained network of that name; returns the records' bytes and the network's."""
+    out, _, _ = quick
+    (tmp_path / "results" / "networks").mkdir(parents=True)
+    text = (out / "results" / sweep.QUICK_RECORDS).read_text()
+    (tmp_path / "results" / sweep.RECORDS).write_text(text.replace('"total_episodes": 64',
+                                                                   '"total_episodes": 90000'))
+    (tmp_path / "results" / "networks" / "maddpg__n3__s1.pt").write_bytes(b"a full run's actor")
+    return ((tmp_path / "results" / sweep.RECORDS).read_bytes(),
+            (tmp_path / "results" / "networks" / "maddpg__n3__s1.pt").read_bytes())
+
+
+def test_a_quick_report_keeps_the_full_runs_records_and_networks(quick, tmp_path):
+    """--quick --results writes its records and networks apart (runs-quick.json,
+    networks-quick/): the full sweep's records and trained networks stay as they were."""
+    records, network = full_records(quick, tmp_path)
+    shutil.copytree(quick[0] / "runs", tmp_path / "runs")
+    code, _ = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "RESULTS.md"))
+    assert code == 0
+    assert (tmp_path / "results" / sweep.RECORDS).read_bytes() == records
+    assert (tmp_path / "results" / "networks" / "maddpg__n3__s1.pt").read_bytes() == network
+    quick_records = json.loads((tmp_path / "results" / sweep.QUICK_RECORDS).read_text())
+    assert quick_records["maddpg__n3__s1"]["args"]["total_episodes"] == 64
+    assert (tmp_path / "results" / "networks-quick" / "maddpg__n3__s1.pt").is_file()
+
+
+def test_records_that_are_not_restored_stay_in_the_file_byte_for_byte(quick, tmp_path):
+    """A record with a finished_at of 1e300 or of -5, a folder of ../../.., short progress rows,
+    a line cut short, a line of no record: none is restored, and each is written back as it was;
+    only a finished run of its row replaces its record."""
+    out, _, _ = quick
+    (tmp_path / "results").mkdir()
+    lines = (out / "results" / sweep.QUICK_RECORDS).read_text().splitlines()
+    good = json.loads("{" + lines[1].rstrip(",") + "}")
+    (name, record), = good.items()
+    bad = {"a__n3__s1": record | {"finished_at": 1e300}, "b__n3__s1": record | {"finished_at": -5},
+           "c__n3__s1": record | {"folder": "../../.."},
+           "d__n3__s1": record | {"progress": [[1, 2]]}}
+    bad_lines = [f"{json.dumps(k)}: {json.dumps(v)}" for k, v in bad.items()]
+    bad_lines += ['"e__n3__s1": {"finished_at": 17', "a line of no record"]
+    text = "{\n" + ",\n".join([*bad_lines, *[line.rstrip(",") for line in lines[1:-1]]]) + "\n}\n"
+    (tmp_path / "results" / sweep.QUICK_RECORDS).write_text(text)
+    code, _ = run_sweep(tmp_path, "--report-only", "--results", str(tmp_path / "RESULTS.md"))
+    assert code == 0
+    after = (tmp_path / "results" / sweep.QUICK_RECORDS).read_text()
+    for line in bad_lines:
+        assert line in after.splitlines() or line + "," in after.splitlines(), line
+    assert sorted(json.loads("{" + line.rstrip(",") + "}").popitem()[0]
+                  for line in after.splitlines()[1:-1] if line.startswith('"')
+                  and not line.startswith('"e__')) == sorted([*bad, *ROWS_RUN_NAMES])
+
+
+ROWS_RUN_NAMES = [rows.run_name(row, 3, 1) for row in ROWS]
+
+
+@pytest.mark.parametrize("pid", ["0", "-1", "+5"])
+def test_a_marker_of_no_single_process_counts_as_no_run(pid, tmp_path):
+    """os.kill(0, 0) and os.kill(-1, 0) ask after a process group and every process, and succeed."""
+    (tmp_path / sweep.RUNNING).write_text(f"{platform.node()} {pid}\n")
+    assert not sweep.running_elsewhere(str(tmp_path))

@@ -496,9 +496,12 @@ def test_demo_prints_baselines_speed_and_writes_its_picture(tmp_path, capsys, mo
     (["--episodes", "2", "--picture", "{tmp}"], "--picture {tmp} is a folder: give the picture's "
      "file name, e.g. {tmp}/env_demo.png"),
     (["--episodes", "2", "--picture", "{tmp}/demo.xyz"], "--picture {tmp}/demo.xyz: 'xyz' is not "
-     "a picture format matplotlib writes (one of ")])
+     "a picture format matplotlib writes (one of "),
+    *[(["--episodes", "2", "--picture", name], f"--picture {name!r} names no picture file")
+      for name in ("", "{tmp}/", ".png", "{tmp}/.gif")]])  # a hidden file, or none
 def test_the_demo_refuses_bad_input_in_one_sentence(flags, message, tmp_path, capsys, monkeypatch):
     (tmp_path / "a-file").write_text("not a folder")
+    monkeypatch.chdir(tmp_path)  # where a picture named '' or '.png' would have gone
     argv = ["env_wargame.py", *[f.replace("{tmp}", str(tmp_path)) for f in flags]]
     monkeypatch.setattr("sys.argv", argv)
     with pytest.raises(SystemExit) as stop:

@@ -975,3 +975,57 @@ def test_a_stop_is_honoured_between_the_update_rounds_of_a_step(algorithm, tmp_p
         assert run_in_process(algorithm, *flags) == 130
     saved = torch.load(os.path.join(only_run_dir(tmp_path), "model.pt"), weights_only=True)
     assert saved["trained_for"][2] == 1
+
+
+@pytest.mark.parametrize("case, message", [
+    ("a folder", "checkpoint {path} is a folder: give the model.pt in it"),
+    ("a link loop", "checkpoint {path} is a link in a loop"),
+    ("a dangling link", "checkpoint {path} is a link to {tmp}/gone.pt, which does not exist")])
+def test_a_checkpoint_that_is_no_file_is_named_for_what_it_is(case, message, tmp_path, capsys):
+    path = tmp_path / "model.pt"
+    if case == "a folder":
+        path.mkdir()
+    elif case == "a link loop":
+        os.symlink(tmp_path / "other.pt", path)
+        os.symlink(path, tmp_path / "other.pt")
+    else:
+        os.symlink(tmp_path / "gone.pt", path)
+    flags = ["--eval-only", "--checkpoint", str(path), "--output-dir", str(tmp_path / "o")]
+    assert run_in_process("maddpg", *flags) == 2
+    err = capsys.readouterr().err
+    assert message.format(path=path, tmp=tmp_path) in err and len(err.strip().splitlines()) == 1
+
+
+def test_init_from_a_trained_network_alone_says_what_it_lacks(tmp_path, capsys):
+    """results/networks/ keeps actors alone: --init-from says so, not that a critic does not fit."""
+    network = ROOT / "results" / "networks" / "maddpg__n3__s1.pt"
+    assert run_in_process("maddpg", "--init-from", str(network), "--output-dir",
+                          str(tmp_path)) == 2
+    err = capsys.readouterr().err
+    assert f"{network} holds the actor alone, not its critic, target_actor" in err
+    assert "--eval-only --checkpoint evaluates this one" in err and not os.listdir(tmp_path)
+
+
+def test_an_actor_that_does_not_fit_names_the_args_it_trained_with(tmp_path, capsys):
+    """A network of the default world evaluated where no target is shared: the flag is named."""
+    network = ROOT / "results" / "networks" / "maddpg__n3__s1.pt"
+    flags = ["--eval-only", "--checkpoint", str(network), "--no-share-covered", "--output-dir",
+             str(tmp_path)]
+    assert run_in_process("maddpg", *flags) == 2
+    assert (f"the actor in {network} does not fit what these arguments build (--share-covered "
+            "False against its True)") in capsys.readouterr().err
+
+
+def test_eval_json_takes_a_checkpoints_origin_only_where_it_names_a_model(trained_run, tmp_path):
+    """eval.json repeats where an evaluated model trained from: a model file's path, not whatever
+    string a checkpoint carries."""
+    state = torch.load(os.path.join(trained_run("maddpg"), "model.pt"), weights_only=True)
+    for origin, written in (("/etc/passwd", ""), ("runs/a/model.pt", "runs/a/model.pt")):
+        state["args"]["init_from"] = origin
+        torch.save(state, tmp_path / "odd.pt")
+        out = tmp_path / origin.replace("/", "_")
+        flags = ["--eval-only", "--checkpoint", str(tmp_path / "odd.pt"), "--eval-episodes", "2",
+                 "--eval-max-steps", "5", "--no-capture-gif", "--output-dir", str(out)]
+        with contextlib.redirect_stdout(open(os.devnull, "w")):
+            assert run_in_process("maddpg", *flags) == 0
+        assert read_json(os.path.join(only_run_dir(out), "eval.json"))["init_from"] == written
