@@ -100,6 +100,14 @@ MAX_AGENTS = 64
 with N^2, a transformer critic's rows with N^3"""
 MAX_STEPS = 10_000
 """the longest episode, so that every rollout ends (the paper's are 25 steps, evaluation's 100)"""
+OPTIONS = {"reward": ("reward", "eq10"), "share_covered": ("share_covered", False),
+           "share_target_distances": ("share_target_distances", False),
+           "target_slots": ("k_targets", 3), "target_report_every": ("target_report_every", 1)}
+"""the world's options, by the scripts' Args field that sets each: (WargameEnv's keyword, the
+value the world had before the option existed, which an older checkpoint trained with). A script
+sets those of its Args: the ladder's four the first two and the last; scale/'s all of them"""
+OPTION_LIMITS = {"target_slots": MAX_AGENTS}
+"""the largest value of an option that is a count"""
 COUNT_LIMITS = {"num_envs": MAX_COPIES, "num_agents": MAX_AGENTS, "num_radars": MAX_AGENTS,
                 "max_steps": MAX_STEPS, "substeps": 1000}
 """the largest of the world's counts that are bounded (the others are positive integers)"""

@@ -59,12 +59,6 @@ class Args:
     """the reward trained on and scored: coverage (see env), matching (EMP) or eq10 (the paper's)"""
     share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
-    share_target_distances: bool = False
-    """UAVs share their distances to the targets: each target slot also says how near the nearest
-    teammate is and how many are nearer (docs/scale.md: it helps the transformer on more UAVs)"""
-    target_slots: int = 3
-    """the nearest targets a UAV reads, a slot each (3: what 3 UAVs have; more only for a network
-    that reads them as a set, the transformer's --target-tokens: docs/scale.md)"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
@@ -87,7 +81,7 @@ class Args:
     graph_taps: int = 3
     """K, the taps of each graph filter: tap k hears the UAVs k hops away (not in the paper)"""
     max_grad_norm: float = 0.5
-    """gradient norm clip (MADDPG: 0.5)"""
+    """clip of each network's global gradient norm (MADDPG's 0.5, which it applies per tensor)"""
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
@@ -200,11 +194,7 @@ if __name__ == "__main__":
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
-                                 seed=args.seed, reward=args.reward,
-                                 share_covered=args.share_covered,
-                                 share_target_distances=args.share_target_distances,
-                                 k_targets=args.target_slots,
-                                 target_report_every=args.target_report_every)
+                                 seed=args.seed, **training_run.world_options(args))
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers
@@ -293,7 +283,8 @@ if __name__ == "__main__":
                 steps_since_update += E
             while steps_since_update >= args.update_every and not run.stop_requested():
                 steps_since_update -= args.update_every
-                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
+                # one minibatch for every i (Algorithm 1 and MADDPG's code draw one per agent)
+                idx = sample_rng.integers(0, buffer_filled, args.batch_size)
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
                 with torch.no_grad():  # obs [batch, N, obs_dim], actions [batch, N, act_dim]
                     next_graph = normalized_adjacency(batch["next_adj"], device)  # [batch, N, N]

@@ -1,10 +1,8 @@
 """Graph transformer MADDPG with RNN on the UAV/radar world: Wei et al. (2023), Table 1's last rows.
 
-Graph MADDPG whose actor and critic are graph transformers (multi-head attention with edge features,
-Eq. 1-3, after Shi et al. 2020) and a GRU state p_i (Eq. 5); one set of weights for all UAVs.
-By default the actor ascends every Q_i with every UAV's action from the current actor, in one
-critic call (FACMAC's centralised gradient); the paper's Eq. (8), a call per UAV with only a_i
-new, is --no-centralised-gradient: as good over seeds 1-3, each round slower (docs/variants.md).
+Graph MADDPG whose actor and critic are graph transformers (multi-head attention with edge
+features, Eq. 1-3, after Shi et al. 2020) and GRU states (Eq. 5); one set of weights for all UAVs.
+Where it departs from the paper, and why: the table in docs/variants.md.
 """
 
 import copy
@@ -21,7 +19,7 @@ import training_run
 VARIANT = "graph_transformer_maddpg"
 SIZE_AGNOSTIC = True  # whether one trained network acts for any number of UAVs (graph variants)
 NETWORK_ARGS = ("hidden_dim", "graph_taps", "heads", "actor_transformer",
-                "critic_transformer", "target_tokens")  # Args that shape the networks
+                "critic_transformer")  # Args that shape the networks
 
 
 @dataclasses.dataclass
@@ -63,19 +61,13 @@ class Args:
     """the reward trained on and scored: coverage (see env), matching (EMP) or eq10 (the paper's)"""
     share_covered: bool = True
     """UAVs share the targets they cover: each target slot flags one a nearer teammate is on"""
-    share_target_distances: bool = False
-    """UAVs share their distances to the targets: each target slot also says how near the nearest
-    teammate is and how many are nearer (docs/scale.md: it helps the transformer on more UAVs)"""
-    target_slots: int = 3
-    """the nearest targets a UAV reads, a slot each (3: what 3 UAVs have; more only for a network
-    that reads them as a set, the transformer's --target-tokens: docs/scale.md)"""
     target_report_every: int = 1
     """targets are in the observations every k steps only (1: always; more: memory matters)"""
     # ALGO LOGIC: the algorithm's own arguments
     total_episodes: int = 40_000
     """training episodes of all env copies (the paper: 25,000): past the flattening, for scale"""
     buffer_size: int = 100_000
-    """replay buffer capacity (the paper: 5e5 or 1e6): stored GRU states go stale, four per UAV"""
+    """replay buffer capacity (the paper: 5e5 or 1e6): the five GRU states stored go stale"""
     batch_size: int = 256
     """transitions per gradient step (the paper: 1024, a round several times as long)"""
     gamma: float = 0.95
@@ -85,7 +77,7 @@ class Args:
     actor_lr: float = 1e-3
     """actor learning rate (the paper: 0.001)"""
     critic_lr: float = 1e-3
-    """critic learning rate (the paper: 0.01; 1e-3 learned cleanly where 0.01 oscillated)"""
+    """critic learning rate (the paper: 0.01, which fell below random or oscillated here)"""
     hidden_dim: int = 64
     """channels of graph layers and GRU states (the paper: 16, at which UAVs circled targets)"""
     graph_taps: int = 3
@@ -97,14 +89,11 @@ class Args:
     critic_transformer: bool = True
     """attention in the critic (--no-critic-transformer: graph filters, Table 1's "GT on actor")"""
     rnn: bool = True
-    """carry the GRU states p_i through the episode (--no-rnn: zero them every step)"""
-    target_tokens: bool = False
-    """read the target slots as tokens, attended over (TargetAttention): one set of weights for any
-    number of them (with --target-slots 6: docs/scale.md)"""
+    """carry the GRU states p_i, c_i through the episode (--no-rnn: zero them every step)"""
     centralised_gradient: bool = True
-    """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)) in one critic call (FACMAC), not Eq. (8)'s N"""
+    """actor loss -mean_i Q_i(x, mu(o_1)..mu(o_N)), one critic call (FACMAC); --no-: Eq. (8)'s N"""
     max_grad_norm: float = 0.5
-    """gradient norm clip (MADDPG: 0.5)"""
+    """clip of each network's global gradient norm (MADDPG's 0.5, which it applies per tensor)"""
     actor_reg: float = 1e-3
     """weight of the penalty on the actor's pre-tanh output, against saturation (MADDPG: 1e-3)"""
     policy_delay: int = 2
@@ -145,16 +134,14 @@ class GraphFilter(nn.Module):
 
 
 class GraphAttention(nn.Module):
-    """Multi-head attention of each UAV over itself and its neighbours, with edge features, after
-    the graph transformer of Shi et al. (2020). For receiver i, sender j in N(i) (i and the UAVs on
-    its comm graph) and e_ij = (dx, dy, dz, distance) from i to j, in each head, of width d:
-      (1) q_i = W_q h_i + b_q, k_j = W_k h_j + b_k, v_j = W_v h_j + b_v, e_ij = W_e e_ij + b_e
-      (2) a_ij = <q_i, k_j + e_ij> / sum_{u in N(i)} <q_i, k_u + e_iu>, <q, k> = exp(q.k / sqrt(d))
+    """Multi-head attention of each UAV i over N(i), itself and its neighbours on the comm graph,
+    with edge features e_ij = (dx, dy, dz, distance) from i to j (Shi et al. 2020). In each head:
+      (1) q_i = W_q h_i + b_q, k_j = W_k h_j + b_k, e_ij = W_e e_ij + b_e
+      (2) a_ij = <q_i, k_j + e_ij> / sum_{u in N(i)} <q_i, k_u + e_iu>
       (3) MultiHead(h_i) = Concat(head_1..head_H) W^O, head = sum_{j in N(i)} a_ij (v_j + e_ij)
-    Eq. (2) as printed has no exponential and could divide by zero; the graph transformer it
-    follows has one: a softmax over N(i). Where the paper then averages the heads with no
-    non-linearity: W^O Concat(heads) + b^O + W_r h_i + b_r (the graph libraries' root skip), then
-    a ReLU (docs/variants.md). Dimensions [..., i, j, h, d], `...` the batch (and the rows)."""
+    with the values v_j = W_v h_j + b_v and <q, k> = exp(q.k / sqrt(d)) for heads of width d: Shi
+    et al.'s softmax, where the paper prints neither the exp nor the 1/sqrt(d). Then + W_r h_i +
+    b_r (a root skip) and a ReLU. Dimensions [..., i, j, h, d], `...` the batch (and rows)."""
 
     def __init__(self, in_dim, out_dim, heads):
         super().__init__()
@@ -170,7 +157,6 @@ class GraphAttention(nn.Module):
         """a_ij [..., i, j, h] of Eq. (2) and the values v_j + e_ij [..., i, j, h, d]."""
         heads = (self.heads, self.dim)
         q, k, v = self.W_qkv(nodes).unflatten(-1, (3, *heads)).unbind(-3)  # q_i, k_j, v_j, Eq. (1)
-        # q [..., i, h, d], k and v [..., j, h, d]: the same UAVs, read as receivers or senders
         e = self.W_e(graph["edges"]).unflatten(-1, heads)  # e_ij: [..., i, j, h, d]
         keys = k[..., None, :, :, :] + e  # k_j + e_ij: [..., i, j, h, d]
         scores = (q[..., :, None, :, :] * keys).sum(-1) / self.dim**0.5  # [..., i, j, h]
@@ -185,46 +171,9 @@ class GraphAttention(nn.Module):
         return self.W_o(mixed.flatten(-2)) + self.W_r(nodes)  # Eq. (3), heads concatenated, + skip
 
 
-class TargetAttention(nn.Module):
-    """--target-tokens: each UAV attends over its target slots, Eq. (1)-(3) with UAV i the receiver
-    and the targets t the senders (EPC's entity attention, Long et al. 2020), in each head:
-      q_i = W_q h_i + b_q, k_t = W_k g_t + b_k, v_t = W_v g_t + b_v, e_it = W_e e_it + b_e
-      a_it = softmax_t(q_i.(k_t + e_it) / sqrt(d)), out_i = W^O Concat_h(sum_t a_it (v_t + e_it))
-    + W_r h_i + b_r, then a ReLU; h_i the rest of o_i, g_t the target slot's flags (a nearer
-    teammate covers it, the shared distances), e_it = (dx, dy, distance) from i to t. The softmax
-    runs over the slots that hold a target, however many: one set of weights for any N."""
-
-    def __init__(self, obs_dim, slot_dim, num_slots, out_dim, heads):
-        super().__init__()
-        self.heads, self.dim, self.slot_dim = heads, max(1, out_dim // heads), slot_dim
-        self.rest_dim, width = obs_dim - slot_dim * num_slots, heads * self.dim
-        self.W_q, self.W_r = nn.Linear(self.rest_dim, width), nn.Linear(self.rest_dim, out_dim)
-        self.W_kv = nn.Linear(slot_dim - 3, 2 * width)  # the flags: a slot less dx, dy, present
-        self.W_e, self.W_o = nn.Linear(3, width), nn.Linear(width, out_dim)
-
-    def forward(self, obs):
-        """obs [..., N, obs_dim], its target slots after the own floats -> [..., N, out]."""
-        heads, own = (self.heads, self.dim), env_wargame.WargameEnv.own_dim
-        end = own + obs.shape[-1] - self.rest_dim  # where the target slots end: any N
-        rest = torch.cat([obs[..., :own], obs[..., end:]], dim=-1)  # h_i
-        slots = obs[..., own:end].unflatten(-1, (-1, self.slot_dim))  # [..., N, T, slot]
-        offsets, present = slots[..., :2], slots[..., -1:] > 0
-        edges = torch.cat([offsets, offsets.norm(dim=-1, keepdim=True)], dim=-1)  # e_it
-        q = self.W_q(rest).unflatten(-1, heads)[..., None, :, :]  # [..., N, 1, h, d]
-        k, v = self.W_kv(slots[..., 2:-1]).unflatten(-1, (2, *heads)).unbind(-3)  # [.., T, h, d]
-        e = self.W_e(edges).unflatten(-1, heads)
-        scores = (q * (k + e)).sum(-1) / self.dim**0.5  # [..., N, T, h]
-        # no target reported (the memory world): every weight 0, not the NaN of an empty softmax
-        weights = scores.masked_fill(~present, torch.finfo(scores.dtype).min).softmax(dim=-2)
-        mixed = (weights[..., None] * present[..., None] * (v + e)).sum(dim=-3)  # [.., N, h, d]
-        return torch.relu(self.W_o(mixed.flatten(-2)) + self.W_r(rest))
-
-
 class NodeGRU(nn.GRUCell):
-    """Eq. (5), p_{t+1} = RNN(h_t, p_t), as one GRU cell shared by all UAVs (nn.GRUCell's gates,
-    rmaddpg.py writes them out): the paper's features h_t (torch's input x) and state p_t (torch's
-    hidden state h), [..., N, hidden] each -> p_{t+1} [..., N, hidden]. Its state is stored with
-    each transition and replayed from there (R2D2's "stored state")."""
+    """Eq. (5), p_{t+1} = RNN(h_t, p_t), one GRU cell for all UAVs (rmaddpg.py writes out its
+    gates): features h_t (torch's x) and state p_t (torch's h), [..., N, hidden] -> p_{t+1}."""
 
     def forward(self, x, h):
         return super().forward(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1])).view_as(h)
@@ -255,42 +204,36 @@ class Actor(nn.Module):
     the comm graph with attention (one hop a layer), 2(K-1) with graph filters of K taps."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
-                 carry_state=True, tokens=None):
+                 carry_state=True):
         super().__init__()
-        self.read_targets = tokens and TargetAttention(obs_dim, *tokens, hidden_dim, heads)
-        in_dim = hidden_dim if tokens else obs_dim
-        self.embed = graph_layer(transformer, in_dim, hidden_dim, taps, heads)
+        self.embed = graph_layer(transformer, obs_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
         self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, act_dim)
 
     def forward(self, obs, comm_graph, h):
         """obs [batch, N, obs_dim], h [batch, N, hidden] -> actions, pre-tanh values, next state."""
-        obs = self.read_targets(obs) if self.read_targets else obs  # [batch, N, hidden]
         hidden = torch.relu(self.embed(obs, comm_graph))
         features = torch.relu(self.core(hidden, comm_graph))  # [batch, N, hidden]
-        # Eq. (5) after the graph layers, not before them as in the paper: the state carries what
-        # the UAV heard, not only what it saw
+        # Eq. (5) after the graph layers (the paper's comes before): p_i keeps what i heard
         features = self.gru(features, h if self.carry_state else torch.zeros_like(h))
         pre_tanh = self.head(features)  # [batch, N, act_dim]
         return torch.tanh(pre_tanh), pre_tanh, features
 
 
 class Critic(nn.Module):
-    """Q_i(o_1..o_N, p_i, a_1..a_N): a graph network over nodes [o_i, a_i] of the complete graph."""
+    """Q_i(o_1..o_N, c_i, a_1..a_N), c_i its own GRU state: a graph network over [o_i, a_i]."""
 
     def __init__(self, obs_dim, act_dim, hidden_dim, taps, heads, transformer=True,
-                 carry_state=True, tokens=None):
+                 carry_state=True):
         super().__init__()
-        self.read_targets = tokens and TargetAttention(obs_dim, *tokens, hidden_dim, heads)
-        in_dim = hidden_dim if tokens else obs_dim
-        self.embed = graph_layer(transformer, in_dim + act_dim, hidden_dim, taps, heads)
+        self.embed = graph_layer(transformer, obs_dim + act_dim, hidden_dim, taps, heads)
         self.core = graph_layer(transformer, hidden_dim, hidden_dim, taps, heads)
         self.gru, self.carry_state = NodeGRU(hidden_dim, hidden_dim), carry_state  # False: zeros
         self.head = nn.Linear(hidden_dim, 1)
 
     def forward(self, obs, actions, positions, h):
-        """Q_i(x, p_i, a_1..a_N) of every i [batch, N] and the next states h' [batch, N, hidden].
+        """Q_i(x, c_i, a_1..a_N) of every i [batch, N] and the next states c'_i [batch, N, hidden];
         positions [batch, N, 3] give the edge features of the complete graph the critic builds."""
         return self.q_and_state(self.graph_features(obs, actions, positions), h)
 
@@ -313,14 +256,12 @@ class Critic(nn.Module):
         n = obs.shape[-2]
         complete = ~torch.eye(n, dtype=torch.bool, device=obs.device)
         graph = make_graph(complete.expand(*obs.shape[:-1], n), positions, obs.device)
-        obs = self.read_targets(obs) if self.read_targets else obs  # [..., N, hidden]
         nodes = torch.cat([obs, actions], dim=-1)
         return torch.relu(self.core(torch.relu(self.embed(nodes, graph)), graph))
 
     def q_and_state(self, features, h):
         state = self.gru(features, h if self.carry_state else torch.zeros_like(h))  # Eq. (5)
-        # Eq. (5) for the critic's own state; its head reads f + p' (not the paper's): where the
-        # state saturates, the head still reads the features
+        # the head reads f + c' (not the paper's): where the state saturates, it still reads f
         return self.head(features + state).squeeze(-1), state
 
 
@@ -344,20 +285,13 @@ if __name__ == "__main__":
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
     env = env_wargame.WargameEnv(args.num_agents, num_envs=args.num_envs, max_steps=args.max_steps,
-                                 seed=args.seed, reward=args.reward,
-                                 share_covered=args.share_covered,
-                                 share_target_distances=args.share_target_distances,
-                                 k_targets=args.target_slots,
-                                 target_report_every=args.target_report_every)
+                                 seed=args.seed, **training_run.world_options(args))
     E, N, obs_dim, act_dim = env.num_envs, env.num_agents, env.obs_dim, env.act_dim
 
     # ALGO LOGIC: networks, their targets and optimizers
     sizes = (obs_dim, act_dim, args.hidden_dim, args.graph_taps, args.heads)
-    tokens = (env.target_slot_dim, env.k_targets) if args.target_tokens else None  # width, count
-    actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn,
-                  tokens=tokens).to(device)
-    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn,
-                    tokens=tokens).to(device)
+    actor = Actor(*sizes, transformer=args.actor_transformer, carry_state=args.rnn).to(device)
+    critic = Critic(*sizes, transformer=args.critic_transformer, carry_state=args.rnn).to(device)
     target_actor, target_critic = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.actor_lr)
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
@@ -380,8 +314,7 @@ if __name__ == "__main__":
                   "terminated": ((), np.float32),
                   "adj": ((N, N), bool), "next_adj": ((N, N), bool),  # the comm graph moves: both
                   "pos": ((N, 3), np.float32), "next_pos": ((N, 3), np.float32),  # edge features
-                  # the step before, for the actor's second step: kept here, as the ring's oldest
-                  # rows have lost theirs (E rows up, already overwritten)
+                  # the step before, for the actor's BPTT step (E rows up may be overwritten)
                   "prev_obs": ((N, obs_dim), np.float32), "first_step": ((), np.float32),
                   "prev_adj": ((N, N), bool), "prev_pos": ((N, 3), np.float32),
                   **{key: ((N, args.hidden_dim), np.float32)  # GRU states: in and out
@@ -417,8 +350,7 @@ if __name__ == "__main__":
                 actions, _, actor_h = actor(obs_t, comm_graph, h["actor"])  # [E, N, act_dim]
             actions = actions.cpu().numpy() + noise_std * sample_rng.standard_normal(actions.shape)
             actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
-            # the critic carries a state p_i of its own, so it steps here on what the actor saw and
-            # did: the update starts from these stored states, the targets from the next ones (R2D2)
+            # the critic's own state c_i steps beside the actor, to be stored with the transition
             with torch.no_grad():
                 actions_t = torch.as_tensor(actions, device=device)
                 pos_t = torch.as_tensor(info["pos"], device=device)
@@ -456,28 +388,25 @@ if __name__ == "__main__":
 
             # ALGO LOGIC: an update round every update_every env steps, after learning_starts
             # The equations, for each UAV i, x = (o_1..o_N) the critics' view: critic_obs, each o_j
-            # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i; p_i and p'_i
-            # GRU states stored with the transition, in and out (Algorithm 1's h, h'): in mu the
-            # actor's, in Q the critic's own, stepped beside the actor while acting:
-            #   y_i = r_i + gamma * Q'_i(x', p'_i, a'_1..a'_N) |_{a'_j = mu'(o'_j, p'_j)}    Eq. (7)
-            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, p_i, a_1..a_N) - y_i)^2]                Eq. (6)
-            #   grad_theta J = E_x[grad_theta mean_i Q_i(x, p_i, a_1..a_N) |_{a_j = mu(o_j, p_j)}]
+            # with every target in (Lowe et al.'s form), u_i the actor's pre-tanh a_i; the GRU
+            # states stored with the transition (Algorithm 1's h, h'): p_i the actor's, c_i the
+            # critic's own, and p'_i, c'_i after the step:
+            #   y_i = r_i + gamma * Q'_i(x', c'_i, a'_1..a'_N) |_{a'_j = mu'(o'_j, p'_j)}    Eq. (7)
+            #   L(theta_i) = E_{x, a, r, x'}[(Q_i(x, c_i, a_1..a_N) - y_i)^2]                Eq. (6)
+            #   grad_theta J = E_x[grad_theta mean_i Q_i(x, c_i, a_1..a_N) |_{a_j = mu(o_j, p_j)}]
             #     - actor_reg * grad_theta E[u_i^2] (MADDPG's code); the gradient clipped    FACMAC
             #   --no-centralised-gradient: Eq. (8)-(9), only a_i = mu(o_i, p_i) new in Q_i
             #   every policy_delay-th round, after the actor step, for every target network:
             #   theta' <- tau * theta + (1 - tau) * theta'                               Algorithm 1
             # y_i bootstraps past a time limit (terminated is 0 there: episodes are only truncated)
-            # One network serves every i (theta_i = theta), so the losses average over the UAVs;
-            # in the actor's step p_i is stepped again from the step before (one step of BPTT)
+            # One network serves every i (theta_i = theta), so the losses average over the UAVs
             if buffer_filled >= args.learning_starts:
                 steps_since_update += E
             while steps_since_update >= args.update_every and not run.stop_requested():
                 steps_since_update -= args.update_every
-                idx = sample_rng.integers(0, buffer_filled, args.batch_size)  # the same for all i
+                # one minibatch for every i (Algorithm 1 and MADDPG's code draw one per agent)
+                idx = sample_rng.integers(0, buffer_filled, args.batch_size)
                 batch = {key: torch.as_tensor(v[idx], device=device) for key, v in buffer.items()}
-                # the critics and the targets step once from the states stored with the
-                # transition (as old as it is): they read critic_obs, which hides nothing, so no
-                # gradient need reach an earlier step; the actor twice, from the step before (below)
                 with torch.no_grad():  # obs [batch, N, obs_dim], states [batch, N, hidden]
                     next_graph = make_graph(batch["next_adj"], batch["next_pos"], device)
                     next_actions, _, _ = target_actor(batch["next_obs"], next_graph,
@@ -487,7 +416,7 @@ if __name__ == "__main__":
                     not_done = 1.0 - batch["terminated"][:, None]
                     td_target = batch["rewards"] + args.gamma * not_done * next_q  # y_i, Eq. (7)
                 q, _ = critic(batch["critic_obs"], batch["actions"], batch["pos"],
-                              batch["critic_h"])  # [batch, N]: Q_i(x, p_i, a_1..a_N) of each i
+                              batch["critic_h"])  # [batch, N]: Q_i(x, c_i, a_1..a_N) of each i
                 critic_loss = (q - td_target).pow(2).mean()  # Eq. (6), averaged: one critic for all
                 critic_optimizer.zero_grad()
                 critic_loss.backward()
@@ -497,8 +426,10 @@ if __name__ == "__main__":
                 # the actor and the targets every policy_delay-th round only (TD3's delayed
                 # policy update): each actor step then follows a critic that moved more
                 if update_rounds % args.policy_delay == 0:
-                    # the actor's state again from the step before, so that the gradient reaches
-                    # what that step wrote into it: one step of truncated backprop through time
+                    # Eq. (5) trained through one step of BPTT: p_i stepped again from the step
+                    # before, so the gradient reaches what it wrote there; the critic's c_i steps
+                    # once from its stored state (x hides nothing). rmaddpg.py steps p_i once, with
+                    # no critic state: what each design buys, docs/variants.md's recurrence tables
                     prev_graph = make_graph(batch["prev_adj"], batch["prev_pos"], device)
                     _, _, h_again = actor(batch["prev_obs"], prev_graph, batch["prev_actor_h"])
                     first = batch["first_step"][:, None, None] > 0  # no step before: stored zeros

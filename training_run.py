@@ -36,16 +36,11 @@ PROGRESS_COLUMNS = ["episode", "global_step", "team_return", "collisions", "dete
 RUN_FIELDS = ("exp_name", "output_dir", "eval_only", "checkpoint", "init_from")
 """the Args that say what a command does and where it writes, not what was trained: a checkpoint's
 values of these are never taken"""
-WORLD_BEFORE_ITS_OPTIONS = {"reward": "eq10", "share_covered": False,
-                            "share_target_distances": False, "target_slots": 3,
-                            "target_report_every": 1}
+WORLD_BEFORE_ITS_OPTIONS = {name: before for name, (_, before) in env_wargame.OPTIONS.items()}
 """the world's Args, at the values a checkpoint written before these fields existed trained with"""
-WORLD_ARGUMENT = {"target_slots": "k_targets"}
-"""the world's Args that env_wargame.WargameEnv calls otherwise"""
 LIMITS = {"hidden_dim": 512, "heads": 64, "graph_taps": 16, "num_agents": env_wargame.MAX_AGENTS,
-          "target_slots": env_wargame.MAX_AGENTS,
           "max_steps": env_wargame.MAX_STEPS, "eval_max_steps": env_wargame.MAX_STEPS,
-          "threads": 4 * (os.cpu_count() or 1)}
+          "threads": 4 * (os.cpu_count() or 1), **env_wargame.OPTION_LIMITS}
 """the largest value of each of these Args: at the limits every script's networks with their
 targets and Adam's moments still fit in a few GiB (tests/test_scripts.py builds them), an episode
 ends, and torch gets no more threads than a few per core (far more crashed it)"""
@@ -176,6 +171,13 @@ def parse_args(script, Args, size_agnostic, network_args, argv=None):
 
 def flag(name):
     return "--" + name.replace("_", "-")
+
+
+def world_options(args):
+    """The world's options that a script's Args set, as WargameEnv's keywords (env_wargame.OPTIONS):
+    the training world and the evaluation's are the same world."""
+    return {keyword: getattr(args, name) for name, (keyword, _) in env_wargame.OPTIONS.items()
+            if hasattr(args, name)}
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -634,8 +636,7 @@ def evaluate(run_dir, policy_factory, args, variant, trained_from="", stop=None)
     training N. trained_from: the checkpoint the model trained on from, a chain to trace. stop():
     True once the evaluation is to end, which it then does by KeyboardInterrupt at the next step
     or picture."""
-    results, world = {}, {WORLD_ARGUMENT.get(name, name): getattr(args, name)
-                          for name in WORLD_BEFORE_ITS_OPTIONS}
+    results, world = {}, world_options(args)
     for n in dict.fromkeys([args.num_agents, *args.eval_num_agents]):
         results[n], frames = env_wargame.evaluate(policy_factory, n, args.eval_episodes,
                                                   args.eval_max_steps, record_frames=True,

@@ -193,3 +193,72 @@ def test_the_actor_loss_of_eq_9_and_its_gradient_by_hand(monkeypatch):
     loss.backward()
     for applied, expected in zip(nets["grads"], clipped_by_hand("maddpg", actor, 0.01)):
         assert torch.allclose(applied, expected, rtol=1e-4, atol=1e-7)
+
+
+def test_rmaddpgs_actor_step_from_the_stored_state_by_hand(monkeypatch):
+    """rmaddpg.py's last actor step: for each UAV i apart, a_i = tanh(u_i), (u_i, p'_i) =
+    mu_i(o_i, p_i) stepped once from the state p_i stored with the transition (actor_h, not the
+    state after it), the other actions as stored; the loss -sum_i [mean_batch Q_i(x, a_1..a_N) -
+    actor_reg * mean(u_i^2)], and its gradient, clipped for each mu_i on its own, is the one the
+    actor step applies."""
+    found, taken = run_watching_the_rounds("rmaddpg", monkeypatch, "--policy-delay", "1",
+                                           "--max-grad-norm", "0.01", "--target-report-every", "4")
+    batch, args, nets = found["batch"], found["args"], taken["actor"]
+    actor, critic = nets["actor"], nets["critic"]
+    assert not torch.equal(batch["actor_h"], batch["next_actor_h"])  # a swap would show
+    loss = 0.0
+    for i, mu_i in enumerate(actor.mu):
+        pre_tanh, _ = mu_i(batch["obs"][:, i], batch["actor_h"][:, i])  # [batch, act_dim]
+        joint = torch.cat([batch["actions"][:, :i], torch.tanh(pre_tanh)[:, None],
+                           batch["actions"][:, i + 1:]], dim=1)
+        q_i = critic(batch["critic_obs"], joint)[:, i]
+        loss = loss - q_i.mean() + args.actor_reg * pre_tanh.pow(2).mean()
+    assert torch.allclose(found["actor_loss"].detach(), loss.detach(), rtol=1e-5)
+    actor.zero_grad()
+    loss.backward()
+    for applied, expected in zip(nets["grads"], clipped_by_hand("rmaddpg", actor, 0.01)):
+        assert torch.allclose(applied, expected, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("form", ["FACMAC", "Eq. (8)"])
+def test_the_transformers_actor_step_through_one_step_of_bptt_by_hand(form, monkeypatch):
+    """graph_transformer_maddpg.py's last actor step, sample by sample: the state it starts from
+    is the stored zero at an episode's first step, else mu's state after stepping again from the
+    step before (prev_obs, its graph, prev_actor_h): one step of BPTT. Then a = mu(o, S, p_in) and
+    the loss -mean_{batch, i} Q_i(x, c_i, a_1..a_N) with every a_j the actor's (FACMAC), or with
+    only a_i the actor's, the others as stored (Eq. 8, by a loop over i), + actor_reg * mean(u^2);
+    its gradient, clipped, is the one the step applies. Episodes of 5 steps give both branches, 4
+    UAVs comm graphs that change from step to step."""
+    flags = ["--policy-delay", "1", "--max-grad-norm", "0.01", "--target-report-every", "4",
+             "--max-steps", "5", "--total-episodes", "160",  # TINY's 800 env steps
+             "--num-agents", "4",  # on 3 UAVs each hears both others: no graph changes
+             *(["--no-centralised-gradient"] if form == "Eq. (8)" else [])]
+    found, taken = run_watching_the_rounds("graph_transformer_maddpg", monkeypatch, *flags)
+    batch, args, nets = found["batch"], found["args"], taken["actor"]
+    actor, critic = nets["actor"], nets["critic"]
+    first = batch["first_step"] > 0
+    assert first.any() and (~first).any() and not torch.equal(batch["prev_adj"], batch["adj"])
+    starts = []
+    for b in range(len(first)):
+        if first[b]:
+            starts.append(batch["actor_h"][b])
+            continue
+        before = gt["make_graph"](batch["prev_adj"][b:b + 1], batch["prev_pos"][b:b + 1], "cpu")
+        _, _, again = actor(batch["prev_obs"][b:b + 1], before, batch["prev_actor_h"][b:b + 1])
+        starts.append(again[0])
+    graph = gt["make_graph"](batch["adj"], batch["pos"], "cpu")
+    actions, pre_tanh, _ = actor(batch["obs"], graph, torch.stack(starts))  # [batch, N, act_dim]
+    stored, n = batch["actions"], args.num_agents
+    if form == "FACMAC":
+        q = critic(batch["critic_obs"], actions, batch["pos"], batch["critic_h"])[0]  # [batch, N]
+    else:
+        q = torch.stack([critic(batch["critic_obs"], torch.cat(
+            [stored[:, :i], actions[:, i:i + 1], stored[:, i + 1:]], dim=1), batch["pos"],
+            batch["critic_h"])[0][:, i] for i in range(n)], dim=1)
+    loss = -q.mean() + args.actor_reg * pre_tanh.pow(2).mean()
+    assert torch.allclose(found["actor_loss"].detach(), loss.detach(), rtol=1e-5)
+    actor.zero_grad()
+    loss.backward()
+    by_hand = clipped_by_hand("graph_transformer_maddpg", actor, 0.01)
+    for applied, expected in zip(nets["grads"], by_hand):
+        assert torch.allclose(applied, expected, rtol=1e-4, atol=1e-7)

@@ -123,17 +123,17 @@ def test_eval_only_reproduces_the_training_evaluation(algorithm, trained_run, tm
 
 
 def test_a_checkpoint_older_than_the_world_options_evaluates_on_its_world(algorithm, tmp_path):
-    """A model.pt written before the world's options (reward, share_covered,
-    share_target_distances, target_report_every) existed was trained on Eq. (10) without shared
-    covering: --eval-only takes that world, not today's."""
+    """A model.pt written before the world's options (reward, share_covered, target_report_every)
+    existed was trained on Eq. (10) without shared covering: --eval-only takes that world, not
+    today's."""
     trained = tmp_path / "trained"
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process(algorithm, *TINY, "--reward", "eq10", "--no-share-covered",
-                              "--no-share-target-distances", "--output-dir", str(trained)) == 0
+                              "--output-dir", str(trained)) == 0
     run_dir = only_run_dir(trained)
     checkpoint = torch.load(os.path.join(run_dir, "model.pt"), weights_only=True)
     for name in training_run.WORLD_BEFORE_ITS_OPTIONS:
-        del checkpoint["args"][name]
+        checkpoint["args"].pop(name, None)  # those of the script's Args
     torch.save(checkpoint, tmp_path / "old.pt")
     with contextlib.redirect_stdout(open(os.devnull, "w")):
         assert run_in_process(algorithm, "--eval-only", "--checkpoint", str(tmp_path / "old.pt"),
@@ -153,8 +153,7 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
                                 str(trained))
     args, filled = found["args"], found["buffer_filled"]
     step_in_episode = (np.arange(filled) // args.num_envs) % args.max_steps
-    world = WargameEnv(share_covered=args.share_covered,
-                       share_target_distances=args.share_target_distances)
+    world = WargameEnv(**training_run.world_options(args))
     slots = slice(5, 5 + world.target_slot_dim * world.k_targets)  # the target slots
     seen, full = (found["buffer"][key][:filled] for key in ("obs", "critic_obs"))
     reported = step_in_episode % 4 == 0
@@ -177,8 +176,7 @@ def test_target_reports_reach_the_buffer_and_the_evaluation(algorithm, tmp_path)
 
 
 @pytest.mark.parametrize("flags, world", [
-    ([], {}), (["--no-share-covered"], {"share_covered": False}),
-    (["--share-target-distances"], {"share_target_distances": True})])
+    ([], {}), (["--no-share-covered"], {"share_covered": False})])
 def test_the_world_flags_set_the_width_of_the_stored_observations(algorithm, flags, world,
                                                                   tmp_path):
     with contextlib.redirect_stdout(open(os.devnull, "w")):
@@ -778,7 +776,7 @@ def test_every_network_fits_at_the_limits_of_its_args(algorithm):
     meta device, which allocates nothing."""
     found = runpy.run_path(str(ROOT / f"{algorithm}.py"), run_name="definitions")
     n, width = training_run.LIMITS["num_agents"], training_run.LIMITS["hidden_dim"]
-    obs_dim = WargameEnv(share_target_distances=True).obs_dim  # the widest world
+    obs_dim = WargameEnv().obs_dim  # the widest world these scripts build (share_covered on)
     sizes = {"maddpg": (n, obs_dim, 3, width), "rmaddpg": (n, obs_dim, 3, width),
              "graph_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"]),
              "graph_transformer_maddpg": (obs_dim, 3, width, training_run.LIMITS["graph_taps"],
