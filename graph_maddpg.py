@@ -2,6 +2,7 @@
 
 MADDPG whose actor and critic are graph convolutions Y = sum_k S^k X H_k (Khan et al. 2019, Gama
 et al.'s filters) over the UAVs; one set of weights serves every UAV, so it acts for any N.
+Where it departs from the paper, and why: the table in docs/variants.md.
 """
 
 import copy

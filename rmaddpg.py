@@ -3,6 +3,7 @@
 Each UAV i has a decentralised actor a_i = mu_i(o_i, p_i) and a centralised critic Q_i(o_1..o_N,
 a_1..a_N), trained by Eq. (6)-(9): N DDPG agents whose critics read every agent.
 The actor carries a GRU state p_i through the episode (Eq. 5), zero when the episode starts.
+Where it departs from the paper, and why: the table in docs/variants.md.
 """
 
 import copy

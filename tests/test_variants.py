@@ -10,7 +10,7 @@ from conftest import ALGORITHMS, ROOT, changed_lines
 MARKER = re.compile(r"^\s*# (TRY NOT TO MODIFY|ALGO LOGIC):(.*)$")
 MEASURED_DIFFS = {("maddpg", "rmaddpg"): 101,
                   ("maddpg", "graph_maddpg"): 154,
-                  ("graph_maddpg", "graph_transformer_maddpg"): 248}
+                  ("graph_maddpg", "graph_transformer_maddpg"): 247}
 """changed lines (`diff a.py b.py | grep -c '^[<>]'`) of each pair as the README states them"""
 DIFF_BUDGETS = {pair: round(1.1 * count) for pair, count in MEASURED_DIFFS.items()}
 """what a pair may use: its measured count and 10% for comments a maintainer adds"""
