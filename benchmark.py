@@ -15,6 +15,7 @@ Each run is one of the scripts, called with its normal command line, in a subpro
     python benchmark.py --memory-probe                 # what a policy without memory can do
     python benchmark.py --planner-probe                # how fast each way of picking targets is
     python benchmark.py --lab --results RESULTS.md     # the lab sheet's runs: results/lab.json
+    python benchmark.py --attention-picture            # whom each UAV listens to, a picture
 
 At scale, MADDPG and R-MADDPG train on each N from scratch. A graph row trained from scratch on 6
 or 9 UAVs never covered every target, so it takes the README's curriculum instead: its 3-UAV network
@@ -42,7 +43,7 @@ import sys
 import tempfile
 
 import env_wargame
-from benchmarking import cost, fail, lab, memory, planners, report, rows, sweep, tables
+from benchmarking import attention, cost, fail, lab, memory, planners, report, rows, sweep, tables
 from training_run import write_text
 
 MODES = {
@@ -62,10 +63,15 @@ MODES = {
                        "the table",
     "--lab": "the lab sheet's short trainings (docs/lab.md), each exercise on seeds 1-5, then "
              "lab.json in --output-dir, or in the results/ folder beside --results (its report "
-             "is not written)"}
+             "is not written)",
+    "--attention-picture": "train nothing: one evaluation episode of the shipped 6-UAV network "
+                           "with each UAV's attention weights a_ij (Eq. 2) on its comm-graph "
+                           "edges: attention_episode.png in --output-dir, or in the results/ "
+                           "folder beside --results"}
 """benchmark.py's modes besides the sweep, one at a time"""
 PROBES = {"update_cost": {"num_agents"}, "memory_probe": set(), "planner_probe": set(),
-          "lab": {"workers", "output_dir", "results"}}
+          "lab": {"workers", "output_dir", "results"},
+          "attention_picture": {"output_dir", "results"}}
 """the modes that run no row of the plan, and the flags each reads"""
 
 
@@ -201,10 +207,15 @@ def main(argv=None):
     if args.planner_probe:
         print(planners.planner_table())
         return 0
-    if args.lab:  # its records go where the sweep's do: beside --results, or in --output-dir
-        folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results") if (
-            args.results) else args.output_dir
+    # the lab's records and the picture go where the sweep's do: beside --results, or in
+    # --output-dir
+    folder = os.path.join(os.path.dirname(os.path.abspath(args.results)), "results") if (
+        args.results) else args.output_dir
+    if args.lab:
         return lab.lab(args.output_dir, args.workers, os.path.join(folder, lab.RECORDS))
+    if args.attention_picture:
+        print(f"written: {attention.draw(os.path.join(folder, attention.PICTURE))}")
+        return 0
     if args.results:  # recorded runs count as finished, here as on the machine that ran them
         sweep.restore_records(args, plan)
     if args.print_sbatch or args.print_commands:

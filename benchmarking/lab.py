@@ -8,7 +8,9 @@ lab resumes where it stopped.
 """
 
 import concurrent.futures
+import csv
 import json
+import math
 import os
 import platform
 import shutil
@@ -27,21 +29,24 @@ SHORT_TRAINING = ("--total-episodes 2400 --learning-starts 5000 --update-every 2
 """a training of well under a minute of CPU that learns: 2,200 update rounds (4 per 100 env steps,
 to learn in fewer steps), each script's defaults otherwise (the tests' learning bars run it too)"""
 SHORT_TRAINING_OF = {"graph_transformer_maddpg": ["--batch-size", "64", "--update-every", "10"]}
-"""where a script learns more in that time with smaller, more frequent rounds (the transformer)"""
+"""where a script learns more in that time with smaller, more frequent rounds (the transformer):
+these flags take the place of SHORT_TRAINING's own"""
 SEEDS = (1, 2, 3, 4, 5)
 IMPORTED = ("env_wargame.py", "training_run.py")
 """what a script imports from the repository, copied beside a changed script"""
 ATTENTION = "graph_transformer_maddpg"
+FAST = SHORT_TRAINING_OF[ATTENTION]
 EXERCISES = {  # name: (script, flags, code change)
-    **{script: (script, [], []) for script in
+    **{script: (script, SHORT_TRAINING_OF.get(script, []), []) for script in
        ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg")},
-    "policy_delay_1": (ATTENTION, ["--policy-delay", "1"], []),
-    "eq2_as_printed": (ATTENTION, [], [(
+    "transformer_common_flags": (ATTENTION, [], []),  # exercise 3: the others' rounds
+    "policy_delay_1": (ATTENTION, [*FAST, "--policy-delay", "1"], []),
+    "eq2_as_printed": (ATTENTION, FAST, [(
         '        weights = scores.masked_fill(~in_reach, float("-inf")).softmax(dim=-2)'
         '  # Eq. (2), over j',
         '        weights = scores.masked_fill(~in_reach, 0.0)  # Eq. (2) as printed: no exp\n'
         '        weights = weights / weights.sum(dim=-2, keepdim=True)')]),
-    "no_edge_features": (ATTENTION, [], [(
+    "no_edge_features": (ATTENTION, FAST, [(
         '        e = self.W_e(graph["edges"]).unflatten(-1, heads)  # e_ij: [..., i, j, h, d]',
         '        e = 0 * self.W_e(graph["edges"]).unflatten(-1, heads)  # no edge features')]),
     "no_target_networks": ("maddpg", [], [
@@ -70,10 +75,15 @@ def changed_source(script, change):
 
 
 def command(name, seed="S"):
-    """The exercise's command line, as the sheet prints it."""
+    """The exercise's command line, as the sheet prints it: SHORT_TRAINING, the exercise's values
+    in the place of its own (each flag once), then the exercise's other flags."""
     script, flags, _ = EXERCISES[name]
-    return [f"{script}.py", *SHORT_TRAINING, *SHORT_TRAINING_OF.get(script, []), *flags,
-            "--seed", str(seed)]
+    given, short = dict(zip(flags[::2], flags[1::2])), list(SHORT_TRAINING)  # flag: value
+    for i, word in enumerate(short[:-1]):
+        if word in given:
+            short[i + 1] = given.pop(word)
+    return [f"{script}.py", *short, *[w for pair in given.items() for w in pair], "--seed",
+            str(seed)]
 
 
 def train(name, seed, folder):
@@ -109,6 +119,21 @@ def train(name, seed, folder):
         output = log.read()[-1200:]
     os.remove(marker.name)  # this run's own marker
     return rows.finished(folder), usage.ru_utime + usage.ru_stime, output
+
+
+def training_curve(run_dir):
+    """What the sheet asks a student to read off a run's progress.csv: each loss at its last row
+    and at its largest (with that row's episode), and the training bar's team return at the end."""
+    with open(os.path.join(run_dir, "progress.csv"), newline="") as f:
+        progress = list(csv.DictReader(f))
+    found = {"team_return_at_end": round(float(progress[-1]["team_return"]), 1)}
+    for loss in ("critic_loss", "actor_loss"):
+        computed = [(float(row[loss]), int(row["episode"])) for row in progress
+                    if math.isfinite(float(row[loss]))]
+        largest = max(computed)
+        found[loss] = {"at_end": round(computed[-1][0], 2), "largest": round(largest[0], 2),
+                       "largest_at_episode": largest[1]}
+    return found
 
 
 def read_timings(path):
@@ -167,14 +192,17 @@ def lab(output_dir, workers, results_path):
         return 1
     records = {}
     for name, (_, _, change) in EXERCISES.items():
-        runs = {seed: sweep.read_json(os.path.join(rows.finished(folder[name, seed]), "eval.json"))
-                for seed in SEEDS}
+        done = {seed: rows.finished(folder[name, seed]) for seed in SEEDS}
+        runs = {seed: sweep.read_json(os.path.join(d, "eval.json")) for seed, d in done.items()}
+        curves = {seed: training_curve(d) for seed, d in done.items()}
         records[name] = {
             "command": " ".join(["python", *command(name)]),
             "change": [list(pair) for pair in change],
             "score": {s: round(r["normalized_score"], 3) for s, r in runs.items()},
             "success": {s: round(r["success_rate"], 2) for s, r in runs.items()},
-            "cpu_seconds": {s: seconds.get(f"{name}__s{s}") for s in SEEDS}}
+            "collisions": {s: round(r["collisions"], 2) for s, r in runs.items()},
+            "cpu_seconds": {s: seconds.get(f"{name}__s{s}") for s in SEEDS},
+            **{key: {s: c[key] for s, c in curves.items()} for key in curves[SEEDS[0]]}}
     os.makedirs(os.path.dirname(os.path.abspath(results_path)), exist_ok=True)
     write_text(results_path, json.dumps(records, indent=1) + "\n")
     print(f"lab records written to {results_path}")

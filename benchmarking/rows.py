@@ -106,6 +106,15 @@ a record without one trained with that value, and a run folder's hash leaves it 
 that those runs keep their folders and their records"""
 
 
+def options_gone(recorded, today):
+    """The Args a record or a run folder holds that its script no longer has (the options that
+    moved to scale/), as `name value against none`, where their value is not the one that trains
+    what today's script trains (ADDED_SINCE, the world before its options)."""
+    before = training_run.WORLD_BEFORE_ITS_OPTIONS | ADDED_SINCE
+    return [f"{k} {recorded[k]} against none" for k in sorted(recorded.keys() & before.keys())
+            if k not in today and recorded[k] != before[k]]
+
+
 def defining_args(args, variant, num_agents, seed):
     """What a run of the plan trains with: its row's Args with the plan's flags as the script reads
     them today, less NOT_TRAINING; and for a stage at scale, the folder of the 3-UAV run it starts
@@ -145,7 +154,8 @@ def not_its_run(run_dir, trained_with):
                               f"{run_name(variant, 3, seed)}__*", os.path.basename(run))
         starts = [{"starts_from": os.path.basename(os.path.dirname(folder))}
                   for folder in [run, *glob.glob(beside)]]
-    if all(tag_of(defining | start) != named["tag"] for start in starts):
+    if options_gone(recorded, defining) or all(tag_of(defining | start) != named["tag"]
+                                               for start in starts):
         return f"its args.json is not of the {variant} run its folder's name says ({named['tag']})"
     return None
 

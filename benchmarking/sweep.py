@@ -33,8 +33,9 @@ from tqdm import tqdm
 
 from benchmarking import fail
 from benchmarking.rows import (ADDED_SINCE, NOT_TRAINING, TRAINED_NETWORKS, VARIANTS, command,
-                               curriculum, finished, in_the_way, model_of, plan_flags, run_folder,
-                               run_name, script_path, starts_from, training_args)
+                               curriculum, finished, in_the_way, model_of, options_gone,
+                               plan_flags, run_folder, run_name, script_path, starts_from,
+                               training_args)
 from training_run import (RUN_FIELDS, WORLD_BEFORE_ITS_OPTIONS, strict_json,
                           write_atomically, write_json, write_text)
 
@@ -272,6 +273,7 @@ def trained_apart(args, recorded, variant, num_agents, seed):
     today = training_args(variant, tuple(plan_flags(args, variant, num_agents)))
     apart = [f"{k} {recorded[k]} against {v}" if k in recorded else f"no {k} against {v}"
              for k, v in today.items() if k not in NOT_TRAINING and recorded.get(k) != v]
+    apart += options_gone(recorded, today)
     if num_agents != 3 and curriculum(variant):
         parent = finished(run_folder(args, variant, 3, seed))  # trained here, or restored
         started = os.path.basename(os.path.dirname(recorded.get("init_from") or ""))

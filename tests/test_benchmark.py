@@ -22,7 +22,8 @@ import pytest
 
 import benchmark
 import env_wargame
-from benchmarking import claims, cost, lab, memory, planners, report, rows, sweep, tables
+from benchmarking import (attention, claims, cost, lab, memory, planners, report, rows, sweep,
+                          tables)
 from conftest import ROOT, TINY
 
 ROWS = ["MADDPG", "GT on critic and actor"]
@@ -371,19 +372,23 @@ def test_a_run_at_scale_is_compared_with_its_run_of_the_plan_and_its_3_uav_run(q
         f"init_from {other} against {os.path.join(three, 'model.pt')}"]
 
 
-def test_a_record_older_than_the_args_added_since_is_todays(quick):
-    """A record without the Args added since the records began (rows.ADDED_SINCE: the target
-    tokens' options) trained with their old values: it is today's, another value is not, and a
-    run folder's hash leaves them out at those values."""
+def test_a_record_of_the_options_that_left_the_ladder_is_todays_at_their_old_values(quick):
+    """A record with or without the options that have since left the ladder for scale/
+    (rows.ADDED_SINCE, the world's shared target distances) trained as today's scripts do at their
+    old values: it is today's, another value is not, and a run folder's hash leaves them out."""
     out, _, _ = quick
     args = benchmark.parse_args(["--quick", "--output-dir", str(out)])
     row = "GT on critic and actor"
     today = rows.training_args(row, tuple(rows.plan_flags(args, row, 3)))
-    before = {k: v for k, v in today.items() if k not in rows.ADDED_SINCE}
-    assert sweep.trained_apart(args, before, row, 3, 1) == []
-    assert sweep.trained_apart(args, before | {"target_slots": 6}, row, 3, 1) == [
-        "target_slots 6 against 3"]
-    assert not rows.ADDED_SINCE.keys() & rows.defining_args(args, row, 3, 1).keys()
+    old = {"target_slots": 3, "target_tokens": False, "share_target_distances": False}
+    assert not old.keys() & today.keys()
+    assert sweep.trained_apart(args, today, row, 3, 1) == []
+    assert sweep.trained_apart(args, today | old, row, 3, 1) == []
+    assert sweep.trained_apart(args, today | old | {"target_slots": 6}, row, 3, 1) == [
+        "target_slots 6 against none"]
+    assert sweep.trained_apart(args, today | {"share_target_distances": True}, row, 3, 1) == [
+        "share_target_distances True against none"]
+    assert not old.keys() & rows.defining_args(args, row, 3, 1).keys()
 
 
 def test_a_corrupted_record_is_reported_and_its_run_runs_again(quick, tmp_path):
@@ -930,7 +935,8 @@ def test_every_mode_keeps_every_file_it_did_not_write(quick, tmp_path, monkeypat
     results = ["--results", str(tree / "RESULTS.md")]
     written = ("RESULTS.md", "results", os.path.join("out", "table.md"),
                os.path.join("out", "curves_"), os.path.join("out", "lab.json"),
-               os.path.join("out", "lab", "cpu_seconds.json"))
+               os.path.join("out", "lab", "cpu_seconds.json"),
+               os.path.join("out", "attention_episode.png"))
     monkeypatch.chdir(tree)  # the probes take no folder: whatever they wrote would be here
     tiny_lab(monkeypatch, exercises=("maddpg",), seeds=(1, 2, 3))
     repository = snapshot(ROOT / "results")
@@ -938,6 +944,7 @@ def test_every_mode_keeps_every_file_it_did_not_write(quick, tmp_path, monkeypat
                  ["--quick", "--print-sbatch", *plan, *results], ["--print-sbatch", *plan],
                  ["--quick", "--report-only", *plan, *results], ["--report-only", *plan, *results],
                  ["--memory-probe"], ["--lab", "--output-dir", str(tree / "out")],
+                 ["--attention-picture", "--output-dir", str(tree / "out")],
                  ["--quick", "--workers", "2", *plan, *results]):
         before = snapshot(tree)
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
@@ -1318,3 +1325,19 @@ def test_a_marker_of_no_single_process_counts_as_no_run(pid, tmp_path):
     """os.kill(0, 0) and os.kill(-1, 0) ask after a process group and every process, and succeed."""
     (tmp_path / sweep.RUNNING).write_text(f"{platform.node()} {pid}\n")
     assert not sweep.running_elsewhere(str(tmp_path))
+
+
+def test_the_attention_picture_draws_eq_2s_weights_of_the_shipped_network(tmp_path):
+    """Each drawn step's a_ij is a distribution over N(i), i and its comm-graph neighbours (rows
+    sum to 1, zero elsewhere); the picture goes to --output-dir, the repository's stays."""
+    frames, graphs, weights = attention.attention_episode()
+    assert len(weights) == len(graphs) == len(frames) - 1 == max(attention.STEPS)
+    for a, adj in zip(weights, graphs):
+        reach = adj | np.eye(len(adj), dtype=bool)
+        assert np.allclose(a.sum(axis=1), 1, atol=1e-5) and (a[~reach] == 0).all()
+    assert any((a[adj] > 0.05).any() for a, adj in zip(weights, graphs))  # it hears neighbours
+    repository = (ROOT / "results" / attention.PICTURE).read_bytes()
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.main(["--attention-picture", "--output-dir", str(tmp_path)]) == 0
+    assert (tmp_path / attention.PICTURE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (ROOT / "results" / attention.PICTURE).read_bytes() == repository
