@@ -22,14 +22,15 @@ PICTURE = "attention_episode.png"
 
 
 def attention_episode(path=NETWORK, steps=STEPS):
-    """The first evaluation episode (env_wargame.EVAL_SEED) of the network in `path`, up to the
+    """The first evaluation episode (env_wargame.EVAL_SEED) of the network in `path`, through the
     last of `steps`: its frames, and at each step the comm graph adj [N, N] and the weights
-    a_ij [N, N] (row i the receiver, 0 off its neighbours and itself)."""
+    a_ij [N, N] with which the actor acts there (row i the receiver, 0 off its neighbours and
+    itself)."""
     gt = runpy.run_path(rows.script_path("graph_transformer_maddpg"), run_name="definitions")
     saved = torch.load(path, map_location="cpu", weights_only=True)
     args = gt["Args"](**{k: v for k, v in (WORLD_BEFORE_ITS_OPTIONS | saved["args"]).items()
                          if k in gt["Args"].__dataclass_fields__})
-    env = env_wargame.WargameEnv(args.num_agents, num_envs=1, max_steps=max(steps),
+    env = env_wargame.WargameEnv(args.num_agents, num_envs=1, max_steps=max(steps) + 1,
                                  **world_options(args))
     actor = gt["Actor"](env.obs_dim, env.act_dim, args.hidden_dim, args.graph_taps, args.heads,
                         transformer=args.actor_transformer, carry_state=args.rnn)
@@ -77,7 +78,7 @@ def draw(path, steps=STEPS, network=NETWORK):
             ax.add_patch(plt.Circle((x, y), first["goal_radius"], color="tab:green", alpha=0.3))
         for i in range(pos.shape[1]):
             ax.plot(pos[:t + 1, i, 0], pos[:t + 1, i, 1], color="0.6", linewidth=0.8)
-        a, adj, xy = weights[min(t, len(weights) - 1)], graphs[min(t, len(graphs) - 1)], pos[t]
+        a, adj, xy = weights[t], graphs[t], pos[t]  # the weights as the actor acts at step t
         for i, j in zip(*np.nonzero(adj)):  # i's half of the edge to j: i's attention on j
             ax.plot(*zip(xy[i, :2], (xy[i, :2] + xy[j, :2]) / 2), color="tab:blue", alpha=0.7,
                     linewidth=0.3 + 8 * a[i, j], solid_capstyle="butt")

@@ -1331,7 +1331,7 @@ def test_the_attention_picture_draws_eq_2s_weights_of_the_shipped_network(tmp_pa
     """Each drawn step's a_ij is a distribution over N(i), i and its comm-graph neighbours (rows
     sum to 1, zero elsewhere); the picture goes to --output-dir, the repository's stays."""
     frames, graphs, weights = attention.attention_episode()
-    assert len(weights) == len(graphs) == len(frames) - 1 == max(attention.STEPS)
+    assert len(weights) == len(graphs) == len(frames) - 1 == max(attention.STEPS) + 1
     for a, adj in zip(weights, graphs):
         reach = adj | np.eye(len(adj), dtype=bool)
         assert np.allclose(a.sum(axis=1), 1, atol=1e-5) and (a[~reach] == 0).all()

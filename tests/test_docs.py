@@ -10,11 +10,12 @@ import json
 import re
 import shlex
 
+import numpy as np
 import pytest
 
 import benchmark
 import env_wargame
-from benchmarking import lab, memory, planners, rows, sweep, tables
+from benchmarking import attention, lab, memory, planners, rows, sweep, tables
 from conftest import ROOT, changed_lines
 
 OLDER_BUDGETS = "of the budgets before today's"
@@ -156,9 +157,55 @@ def lab_change(name, unchanged):
 
 
 LAB_LABELS = {"maddpg": "maddpg.py", "rmaddpg": "rmaddpg.py", "graph_maddpg": "graph_maddpg.py",
-              "graph_transformer_maddpg": "graph_transformer_maddpg.py",
+              "transformer_common_flags": "graph_transformer_maddpg.py on the same flags",
+              "graph_transformer_maddpg": "graph_transformer_maddpg.py with its smaller rounds",
               "eq2_as_printed": "Eq. (2) as printed", "no_edge_features": "without edge features",
               "no_target_networks": "without target networks", "policy_delay_1": "every round"}
+
+
+def mean(values):
+    return sum(values) / len(values)
+
+
+def training_return_answer():
+    """Exercise 3's bar: the transformer's team return at the end of its training, over seeds."""
+    ends = lab_records()["graph_transformer_maddpg"]["team_return_at_end"].values()
+    return [f"the bar's team_return at the end: {min(ends):.1f} to {max(ends):.1f}"]
+
+
+def collisions_answer(name, unchanged):
+    collisions = [mean(list(lab_records()[n]["collisions"].values())) for n in (name, unchanged)]
+    return [f"{collisions[0]:.2f} collisions an episode against {collisions[1]:.2f}"]
+
+
+def critic_loss_answer(name, unchanged):
+    """Exercise 9's progress.csv: the critic loss at its largest and at the end, over seeds, and
+    seed 1's with the episode of its largest."""
+    said = []
+    for label, run in (("without target networks", name), ("unchanged", unchanged)):
+        losses = lab_records()[run]["critic_loss"]
+        largest, end = ([l[key] for l in losses.values()] for key in ("largest", "at_end"))
+        said.append(f"{label}, the critic loss at its largest {min(largest):,.2f} to "
+                    f"{max(largest):,.2f}, at the end {min(end):,.2f} to {max(end):,.2f}")
+        one = losses["1"]
+        said.append(f"{label}, seed 1: {one['largest']:,.2f} at episode "
+                    f"{one['largest_at_episode']:,}, {one['at_end']:,.2f} at the end")
+    return said
+
+
+def seconds_answer(name, unchanged):
+    seconds = [mean(list(lab_records()[n]["cpu_seconds"].values())) for n in (name, unchanged)]
+    return [f"{seconds[0]:.0f} s of CPU a run against {seconds[1]:.0f} s"]
+
+
+def attention_answer():
+    """Exercise 11's picture: the weights a UAV gives itself and a neighbour at the steps drawn."""
+    _, graphs, weights = attention.attention_episode()
+    drawn = [(weights[t], graphs[t]) for t in attention.STEPS]
+    own = [w for a, _ in drawn for w in np.diag(a)]
+    others = [w for a, adj in drawn for w in a[adj]]
+    return [f"a UAV gives itself {min(own):.2f} to {max(own):.2f} of its attention",
+            f"a neighbour {min(others):.2f} to {max(others):.2f}"]
 
 
 def networks_answer():
@@ -178,14 +225,19 @@ def memory_answer():
 ANSWERS = {
     1: lambda: [f"`diff {a}.py {b}.py`: {changed_lines(a, b)} changed lines" for a, b in DIFFS],
     2: baselines_answer,
-    3: lambda: lab_lines("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg"),
+    3: lambda: lab_lines("maddpg", "rmaddpg", "graph_maddpg", "transformer_common_flags",
+                         "graph_transformer_maddpg") + training_return_answer(),
     4: networks_answer,
     5: memory_probe_answer,
     6: memory_answer,
-    7: lambda: lab_change("eq2_as_printed", "graph_transformer_maddpg"),
+    7: lambda: lab_change("eq2_as_printed", "graph_transformer_maddpg") + collisions_answer(
+        "eq2_as_printed", "graph_transformer_maddpg"),
     8: lambda: lab_change("no_edge_features", "graph_transformer_maddpg"),
-    9: lambda: lab_change("no_target_networks", "maddpg"),
-    10: lambda: lab_change("policy_delay_1", "graph_transformer_maddpg"),
+    9: lambda: lab_change("no_target_networks", "maddpg") + critic_loss_answer(
+        "no_target_networks", "maddpg"),
+    10: lambda: lab_change("policy_delay_1", "graph_transformer_maddpg") + seconds_answer(
+        "policy_delay_1", "graph_transformer_maddpg"),
+    11: attention_answer,
 }
 """docs/lab-answers.md's measured answers, each exercise's, read from where the exercise says"""
 
@@ -197,24 +249,28 @@ def sections(name):
 
 
 def exercises():
-    """docs/lab-answers.md's exercises by number: their "**Measured.**" paragraphs."""
-    return {number: " ".join(text.split("**Measured.**", 1)[1].split("\n\n")[0].split())
+    """docs/lab-answers.md's exercises by number: each whole, its "**Measured.**" paragraph and
+    its prose, so that no figure of it is typed."""
+    return {number: " ".join(text.split("**Measured.**", 1)[1].split())
             for number, (_, text) in sections("docs/lab-answers.md").items()}
 
 
 def test_the_lab_sheet_and_its_answers_have_the_same_exercises_within_a_period():
-    """docs/lab.md gives each exercise its minutes (90 in all, at most), a command, what to read
-    and the question; docs/lab-answers.md has the same exercises, each with its answer."""
+    """docs/lab.md gives each exercise its minutes (75 in all, at most, of a 90-minute period), a
+    command, what to read and the question, besides a setup paragraph and what to cut when time
+    runs short; docs/lab-answers.md has the same exercises, each with its answer."""
     sheet, key = sections("docs/lab.md"), sections("docs/lab-answers.md")
     assert sorted(sheet) == list(range(1, len(sheet) + 1)) == sorted(ANSWERS)
     assert [title for title, _ in sheet.values()] == [title for title, _ in key.values()]
     minutes = [int(re.search(r"\((\d+) minutes\)$", title).group(1)) for title, _ in
                sheet.values()]
-    assert sum(minutes) <= 90
+    assert sum(minutes) <= 75
     for title, text in sheet.values():
         assert "```" in text and "**Read.**" in text and "**Question.**" in text, title
         assert "**Measured.**" not in text, title
     assert "## Objectives" in page("docs/lab.md") and sorted(exercises()) == sorted(ANSWERS)
+    assert all(f"## {part}" in page("docs/lab.md") for part in ("Before class",
+                                                                "If time runs short"))
 
 
 def test_the_lab_sheet_shows_each_change_and_command_of_the_labs_runs():
