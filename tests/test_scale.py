@@ -102,3 +102,12 @@ def test_target_tokens_train_on_3_uavs_and_act_on_20(tmp_path):
     assert run["buffer"]["obs"].shape[-1] == width
     sizes = (WargameEnv().obs_dim, 3, HIDDEN, 3, HEADS)
     assert all(scale[net](*sizes).read_targets is None for net in ("Actor", "Critic"))
+
+
+def test_no_line_of_the_ladder_names_the_scale_options():
+    """The four scripts and their plumbing teach the paper alone: what scale/ adds is not there."""
+    words = ("target_tokens", "target-tokens", "TargetAttention", "target_slots", "target-slots",
+             "share_target_distances", "share-target-distances")
+    for name in ("maddpg", "rmaddpg", "graph_maddpg", "graph_transformer_maddpg", "training_run"):
+        text = (ROOT / f"{name}.py").read_text()
+        assert not [word for word in words if word in text], name
