@@ -12,10 +12,8 @@ import csv
 import json
 import math
 import os
-import platform
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 
@@ -96,29 +94,18 @@ def train(name, seed, folder):
     if sweep.stopped or sweep.running_elsewhere(folder):
         return None, None, ""
     os.makedirs(folder, exist_ok=True)
-    with (tempfile.TemporaryDirectory(prefix="lab-") as scratch,
-          tempfile.TemporaryFile("w+") as log, sweep.new_file(folder, sweep.RUNNING) as marker):
+    with tempfile.TemporaryDirectory(prefix="lab-") as scratch, tempfile.TemporaryFile("w+") as log:
         where = rows.ROOT
         if change:
             where = scratch
             for imported in IMPORTED:
                 shutil.copy(os.path.join(rows.ROOT, imported), scratch)
             write_text(os.path.join(scratch, f"{script}.py"), changed_source(script, change))
-        process = subprocess.Popen([sys.executable, *command(name, seed), "--output-dir",
-                                    os.path.abspath(folder)], cwd=where, stdout=log,
-                                   stderr=subprocess.STDOUT, text=True)
-        marker.write(f"{platform.node()} {process.pid}\n")
-        marker.flush()
-        sweep.running[process.pid] = process
-        if sweep.stopped:  # the signal came while it started
-            process.send_signal(sweep.stopped[0])
-        _, _, usage = os.wait4(process.pid, 0)
-        process.returncode = 0  # reaped here; rows.finished says whether it finished
-        del sweep.running[process.pid]
+        argv = [sys.executable, *command(name, seed), "--output-dir", os.path.abspath(folder)]
+        _, cpu = sweep.supervised(folder, argv, log, cwd=where)  # rows.finished says the rest
         log.seek(0)
         output = log.read()[-1200:]
-    os.remove(marker.name)  # this run's own marker
-    return rows.finished(folder), usage.ru_utime + usage.ru_stime, output
+    return rows.finished(folder), cpu, output
 
 
 def training_curve(run_dir):

@@ -342,21 +342,30 @@ def run(args, variant, num_agents, seed, again=frozenset()):
     if stopped or done or running_elsewhere(folder):
         return variant, num_agents, seed, None, None
     os.makedirs(folder, exist_ok=True)
-    with new_file(folder, "log.txt") as log, new_file(folder, RUNNING) as marker:
-        process = subprocess.Popen(command(args, variant, num_agents, seed), stdout=log,
-                                   stderr=log)
+    with new_file(folder, "log.txt") as log:
+        code, _ = supervised(folder, command(args, variant, num_agents, seed), log)
+    if stopped:  # the run stopped with the sweep: no failure
+        code = None
+    return variant, num_agents, seed, code, log.name
+
+
+def supervised(folder, argv, log, cwd=None):
+    """Run argv to its end, output into log, with a running marker in folder while it lives (so
+    that a second sweep or lab leaves the folder alone) and a signal to this process passed on
+    (stop): (its exit code, its CPU seconds)."""
+    with new_file(folder, RUNNING) as marker:
+        process = subprocess.Popen(argv, cwd=cwd, stdout=log, stderr=subprocess.STDOUT)
         # the child's PID, not the sweep's: the child outlives a sweep that was killed
         marker.write(f"{platform.node()} {process.pid}\n")
         marker.flush()
         running[process.pid] = process
         if stopped:  # the signal came while it started
             process.send_signal(stopped[0])
-        code = process.wait()
+        _, status, usage = os.wait4(process.pid, 0)
+        process.returncode = os.waitstatus_to_exitcode(status)  # reaped here, not by Popen
         del running[process.pid]
     os.remove(marker.name)  # this run's own marker
-    if stopped:  # the run stopped with the sweep: no failure
-        code = None
-    return variant, num_agents, seed, code, log.name
+    return process.returncode, usage.ru_utime + usage.ru_stime
 
 
 running = {}
